@@ -1,0 +1,2 @@
+"""runtime"""
+__version__="0"

@@ -124,7 +124,7 @@ def load_checkpoint(path: str | Path, map_location: str = "cpu") -> Checkpoint:
     except (KeyError, TypeError, json.JSONDecodeError, ConfigError) as e:
         raise CheckpointError(f"{path}: malformed checkpoint metadata ({e})") from None
     state = load_file(str(path), device=map_location)
-    model = FHTP(cfg, text_table_source=metadata.get("text_table_source") or "random")
+    model = FHTP(cfg, text_table_source=metadata.get("text_table_source") or None)
     load_state_checked(model, state, str(path))
     try:
         labels.check(cfg)

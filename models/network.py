@@ -30,7 +30,9 @@ def random_text_table(num_types: int, dim: int, seed: int = 0) -> torch.Tensor:
 
 
 class FHTP(nn.Module):
-    def __init__(self, cfg: FHTPConfig, text_table: torch.Tensor | None = None, text_table_source: str = "random"):
+    def __init__(self, cfg: FHTPConfig, text_table: torch.Tensor | None = None, text_table_source: str | None = None):
+        """text_table (T, E): the hand-type embeddings (text mode); None gives random rows, to be
+        overwritten by loaded weights. text_table_source names the encoder that made it."""
         super().__init__()
         cfg.validate()
         self.cfg = cfg
@@ -54,7 +56,7 @@ class FHTP(nn.Module):
         self.hand_type_to_token = None
         if cfg.hand_type_feature == "text":
             if text_table is None:
-                text_table, text_table_source = random_text_table(T, cfg.text_dim), "random"
+                text_table = random_text_table(T, cfg.text_dim)
             if tuple(text_table.shape) != (T, cfg.text_dim):
                 raise ValueError(f"text table has shape {tuple(text_table.shape)}, config wants ({T}, {cfg.text_dim})")
             self.register_buffer("hand_type_text_table", text_table.detach().clone().float())
@@ -63,7 +65,7 @@ class FHTP(nn.Module):
         elif cfg.hand_type_feature == "probs":
             self.hand_type_to_token = nn.Linear(T, d)
             fusion_width += d * Hn
-        self.text_table_source = text_table_source if cfg.hand_type_feature == "text" else None
+        self.text_table_source = (text_table_source or "random") if cfg.hand_type_feature == "text" else None
         self.fusion = nn.Linear(fusion_width, d)
 
         self.action_token = nn.Parameter(torch.zeros(1, 1, d))

@@ -1,0 +1,498 @@
+"""The streaming engine: a bundle's three graphs run over a stream of frames.
+
+    engine = Engine.load("bundle/", EngineOptions(precision="int8", pose_mode="segment"))
+    with engine.run("video.mp4") as run:          # or a camera index, folder, glob, URL
+        for result in run:                          # FrameResult | ActionResult, as produced
+            ...
+    run.summary()                                   # counts, per-stage latency, throughput, RSS
+
+Streaming semantics (DESIGN.md): every `spacing`-th frame is sampled and encoded at once
+(micro-batched when asked); in segment mode the local graph runs when k sampled frames
+are buffered, in sliding mode on every sampled frame over the last k. Every local step's
+tokens enter a ring of the last K tokens, and the global graph runs after every segment
+with `valid` marking the filled positions: oldest first, padding at the end, exactly as
+an offline clip of that many frames. At the end of a stream a partial segment is run
+with `valid` marking its real frames.
+
+`Engine.open_stream` gives the same engine without threads or sources, for callers that
+bring their own frames (tests, other programs): push input-size frames, get results.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+from .bundle import ENCODER, GLOBAL, LOCAL, BundleError, Manifest, graph_file, load_manifest
+from .geometry import FrameGeometry, Intrinsics, IntrinsicsSpec, intrinsics_from_dict
+from .graphs import GraphRunner, ThreadSettings
+from .reader import FrameReader, FrameSlot
+from .results import (RESULTS_SCHEMA, RESULTS_VERSION, ActionResult, FrameResult, HandResult, Prediction, Result,
+                      top_predictions)
+from .skeleton import JOINT_NAMES, JOINTS_PER_HAND, hand_names
+from .smoothing import ActionSmoother
+from .sources import Source, open_source
+from .stats import LatencyStats, Stopwatch, peak_rss_mb, rss_mb
+from .window import SlidingWindow
+
+POSE_MODES = ("segment", "sliding")
+SUMMARY_SCHEMA = "fhtp-summary"
+SUMMARY_VERSION = 1
+
+
+class EngineError(RuntimeError):
+    """A setting the engine cannot honour (unknown precision, pose mode ...); one line."""
+
+
+@dataclass(frozen=True)
+class EngineOptions:
+    """How the engine runs a bundle.
+
+    precision: "fp32" or "int8" (the bundle must hold that precision).
+    intra_op_threads: ORT threads per graph (0 = one per core); spinning: ORT busy-wait.
+    micro_batch: sampled frames per encoder call (1 = lowest latency).
+    pose_mode: "segment" (local graph every k frames) or "sliding" (every frame, last k).
+    smoothing_alpha / smoothing_margin: the smoothed action label (see ActionSmoother).
+    verify: check file hashes when loading.
+    """
+
+    precision: str = "fp32"
+    intra_op_threads: int = 0
+    spinning: bool = False
+    micro_batch: int = 1
+    pose_mode: str = "segment"
+    smoothing_alpha: float = 0.5
+    smoothing_margin: float = 0.1
+    verify: bool = True
+
+    def check(self) -> "EngineOptions":
+        if self.pose_mode not in POSE_MODES:
+            raise EngineError(f"pose mode {self.pose_mode!r}: must be one of {', '.join(POSE_MODES)}")
+        if self.micro_batch < 1:
+            raise EngineError(f"micro-batch {self.micro_batch}: must be at least 1")
+        if self.intra_op_threads < 0:
+            raise EngineError(f"threads {self.intra_op_threads}: must be >= 0 (0 = one per core)")
+        return self
+
+
+@dataclass
+class StageStats:
+    """Per-stage latency (ms) of one stream. encoder/local/global: one graph call;
+    frame_to_pose: frame-in -> its FrameResult; frame_to_action: newest frame-in ->
+    ActionResult; decode: grab + decode + preprocess of a sampled frame (reader thread)."""
+
+    encoder: LatencyStats = field(default_factory=LatencyStats)
+    local: LatencyStats = field(default_factory=LatencyStats)
+    global_: LatencyStats = field(default_factory=LatencyStats)
+    frame_to_pose: LatencyStats = field(default_factory=LatencyStats)
+    frame_to_action: LatencyStats = field(default_factory=LatencyStats)
+    decode: LatencyStats = field(default_factory=LatencyStats)
+
+    def to_dict(self) -> dict:
+        return {"decode": self.decode.summary(), "encoder": self.encoder.summary(), "local": self.local.summary(),
+                "global": self.global_.summary(), "frame_to_pose": self.frame_to_pose.summary(),
+                "frame_to_action": self.frame_to_action.summary()}
+
+
+class Engine:
+    """A loaded, verified bundle with one ORT session per graph."""
+
+    def __init__(self, folder: str | Path, manifest: Manifest, options: EngineOptions):
+        self.folder = Path(folder)
+        self.manifest = manifest
+        self.options = options.check()
+        self.threads = ThreadSettings(options.intra_op_threads, options.spinning)
+        if options.precision not in manifest.precisions:
+            have = ", ".join(manifest.precisions)
+            raise BundleError(f"{self.folder}: bundle has no {options.precision} graphs (it has {have})")
+        dims = manifest.dims
+        self.k, self.K = int(manifest.stream["segment_length"]), int(manifest.stream["clip_length"])
+        self.spacing = int(manifest.stream["spacing"])
+        self.input_size = (int(manifest.input["width"]), int(manifest.input["height"]))
+        self.color_order = manifest.input.get("color_order", "RGB")
+        self.C, self.D = int(dims["C"]), int(dims["D"])
+        self.labels = manifest.labels
+        self.hands = tuple(manifest.hands.get("hand_names") or hand_names(int(manifest.hands["num_hands"])))
+        typed = manifest.hands.get("typed_hands")
+        n_typed = int(dims.get("Hn", len(self.hands))) if not isinstance(typed, list) else len(typed)
+        self.typed_hands = tuple(typed) if isinstance(typed, list) else self.hands[len(self.hands) - n_typed:]
+
+        def runner(spec, free):
+            return GraphRunner(spec, self.folder / graph_file(spec.name, options.precision), manifest, self.threads, free)
+
+        self.encoder = runner(ENCODER, {"N": options.micro_batch})
+        self.local = runner(LOCAL, {"B": 1})
+        self.global_ = runner(GLOBAL, {"B": 1})
+        self._warm_up()
+
+    @classmethod
+    def load(cls, folder: str | Path, options: EngineOptions | None = None) -> "Engine":
+        """Load and verify a bundle folder (BundleError with a one-line message if it is
+        missing a graph, has a bad or other-version manifest, or a file fails its hash)."""
+        options = options or EngineOptions()
+        return cls(folder, load_manifest(folder, verify=options.verify), options)
+
+    def _warm_up(self) -> None:
+        """One run of each graph on zeros: catches graphs that do not fit the manifest's
+        shapes now, not mid-stream, and takes ORT's first-run cost before frame one."""
+        W, H = self.input_size
+        try:
+            self.encoder.run({"image": np.zeros((1, H, W, 3), np.uint8)}, rows=1)
+            valid = np.ones((1, self.k), bool)
+            self.local.run({"feature": np.zeros((1, self.k, self.C), np.float32), "valid": valid,
+                            "intrinsics": np.eye(3, dtype=np.float32)[None]})
+            self.global_.run({"token": np.zeros((1, self.K, self.D), np.float32), "valid": np.ones((1, self.K), bool)})
+        except Exception as e:
+            raise BundleError(f"{self.folder}: graphs do not run with the manifest's shapes ({str(e).splitlines()[0][:300]})") from None
+
+    # ------------------------------------------------------------------ facts
+    @property
+    def has_hand_type(self) -> bool:
+        return self.local.has_output("hand_type_prob")
+
+    def describe(self) -> dict:
+        """The model part of the results header and the summary."""
+        return {"bundle": str(self.folder), "precision": self.options.precision,
+                "preset": self.manifest.config.get("preset"), "input": {"width": self.input_size[0],
+                "height": self.input_size[1], "color_order": self.color_order},
+                "text_table": self.manifest.text_table.get("source") if self.manifest.text_table else None,
+                "threads": self.threads.to_dict(), "micro_batch": self.options.micro_batch,
+                "pose_mode": self.options.pose_mode}
+
+    def default_intrinsics(self) -> Intrinsics:
+        return intrinsics_from_dict(self.manifest.default_intrinsics, f"{self.folder}/manifest.json default_intrinsics")
+
+    # ------------------------------------------------------------------ entry points
+    def open_stream(self, intrinsics_input: np.ndarray, geometry: FrameGeometry | None = None) -> "Stream":
+        """A thread-free stream: push input-size frames, get results. intrinsics_input
+        (3, 3) at the input size; geometry maps 2D joints back to source pixels (None:
+        source = input)."""
+        return Stream(self, intrinsics_input, geometry)
+
+    def run(self, source: str | int | Source, *, intrinsics: IntrinsicsSpec | Intrinsics | None = None,
+            realtime: bool = False, fps: float | None = None, queue_size: int = 4, display_width: int | None = None,
+            max_frames: int | None = None, log: Callable[[str], None] | None = None) -> "Run":
+        """Stream a source (what `open_source` accepts, or an open Source) through the
+        engine with decoding in its own thread. realtime: treat a file as a live source
+        paced at `fps` (default: its own rate) that drops frames when inference falls
+        behind. display_width: keep a copy of every sampled frame at most this wide for
+        drawing (`Run.display(frame_index)`). Iterate the returned Run for results."""
+        return Run(self, source, intrinsics=intrinsics, realtime=realtime, fps=fps, queue_size=queue_size,
+                   display_width=display_width, max_frames=max_frames, log=log)
+
+
+class Stream:
+    """Engine state for one stream: micro-batch, segment buffer, token ring, smoother.
+    All buffers are allocated here, once."""
+
+    def __init__(self, engine: Engine, intrinsics_input: np.ndarray, geometry: FrameGeometry | None):
+        self.engine = e = engine
+        W, H = e.input_size
+        self.geometry = geometry or FrameGeometry.plan(W, H, W, H)
+        self.intrinsics = np.ascontiguousarray(np.asarray(intrinsics_input, np.float32).reshape(1, 3, 3))
+        self.sliding = e.options.pose_mode == "sliding"
+        self.stats = StageStats()
+        b = e.options.micro_batch
+        self._batch = np.zeros((b, H, W, 3), np.uint8)
+        self._batch_meta: list[tuple[int, float, float, FrameGeometry]] = []
+        self._segment = np.zeros((1, e.k, e.C), np.float32)
+        self._segment_valid = np.zeros((1, e.k), bool)
+        self._segment_index = np.full(e.k, -1, np.int64)
+        self._meta: list[tuple[int, float, float, FrameGeometry] | None] = [None] * e.k
+        self._filled = 0  # frames in the current segment
+        self._features = SlidingWindow(e.k, e.C) if self.sliding else None
+        self._window_meta: list = [None] * e.k  # sliding mode: meta by slot count % k
+        self._ring = SlidingWindow(e.K, e.D)
+        self._newest: tuple | None = None  # meta of the newest frame in the ring
+        self._smoother = ActionSmoother(len(e.labels["actions"]), e.options.smoothing_alpha, e.options.smoothing_margin)
+        self.frames_processed = 0
+        self.pose_results = 0
+        self.action_updates = 0
+
+    # ------------------------------------------------------------------ input
+    def push(self, image: np.ndarray, frame_index: int, timestamp_s: float = 0.0, t_in: float | None = None,
+             geometry: FrameGeometry | None = None) -> list[Result]:
+        """One sampled frame, uint8 (H, W, 3) or (1, H, W, 3) at the input size in the
+        model's colour order. Returns the results it completes (possibly none)."""
+        meta = (int(frame_index), float(timestamp_s), time.perf_counter() if t_in is None else t_in,
+                geometry or self.geometry)
+        b = self.engine.options.micro_batch
+        if b == 1:
+            frame = image if image.ndim == 4 else image[None]
+            self._batch_meta.append(meta)
+            return self._encode(np.ascontiguousarray(frame))
+        self._batch[len(self._batch_meta)] = image.reshape(self._batch.shape[1:])
+        self._batch_meta.append(meta)
+        return self._encode(self._batch) if len(self._batch_meta) == b else []
+
+    def flush(self) -> list[Result]:
+        """Encode a partly filled micro-batch (for the end of a stream)."""
+        if not self._batch_meta:
+            return []
+        return self._encode(self._batch[:len(self._batch_meta)])
+
+    def finish(self) -> list[Result]:
+        """End of stream: flush the micro-batch, then run a final partial segment with
+        `valid` marking its real frames (its tokens join the ring; one more action update)."""
+        results = self.flush()
+        if self.sliding:
+            rem = self._features.count % self.engine.k
+            if rem:  # the last rem features, as an aligned segment with padding at the end
+                start = self._features.filled - rem
+                self._segment[0, :rem] = self._features.rows()[start:start + rem]
+                self._segment_index[:rem] = self._features.frame_indices()[start:start + rem]
+                count = self._features.count
+                self._meta[:rem] = [self._window_meta[(count - rem + i) % self.engine.k] for i in range(rem)]
+                results += self._segment_step(rem, emit_frames=False)
+        elif self._filled:
+            results += self._segment_step(self._filled, emit_frames=True)
+        return results
+
+    # ------------------------------------------------------------------ stages
+    def _encode(self, batch: np.ndarray) -> list[Result]:
+        e = self.engine
+        n = batch.shape[0]
+        t0 = time.perf_counter()
+        features = e.encoder.run({"image": batch}, rows=n)["feature"]
+        self.stats.encoder.add((time.perf_counter() - t0) * 1e3)
+        metas, self._batch_meta = self._batch_meta, []
+        results: list[Result] = []
+        for i in range(n):
+            results += self._add_feature(features[i], metas[i])
+        return results
+
+    def _add_feature(self, feature: np.ndarray, meta) -> list[Result]:
+        e = self.engine
+        self.frames_processed += 1
+        if self.sliding:
+            self._window_meta[self._features.count % e.k] = meta
+            self._features.push(feature, True, meta[0])
+            out = self._run_local(self._features.rows()[None], self._features.valid()[None])
+            pos = self._features.newest_position()
+            results: list[Result] = [self._frame_result(out, pos, meta)]
+            if self._features.count % e.k == 0:  # the window is now exactly an aligned segment
+                self._push_tokens(out["token"][0], self._features.valid(), self._features.frame_indices(),
+                                  [self._window_meta[i] for i in range(e.k)])
+                results.append(self._global_step())
+            return results
+        i = self._filled
+        self._segment[0, i] = feature
+        self._segment_index[i] = meta[0]
+        self._meta[i] = meta
+        self._filled += 1
+        return self._segment_step(e.k, emit_frames=True) if self._filled == e.k else []
+
+    def _segment_step(self, n_valid: int, emit_frames: bool) -> list[Result]:
+        """Local graph on the segment buffer with its first n_valid frames real."""
+        e = self.engine
+        self._segment_valid[0, :n_valid] = True
+        self._segment_valid[0, n_valid:] = False
+        self._segment[0, n_valid:] = 0.0
+        self._segment_index[n_valid:] = -1
+        out = self._run_local(self._segment, self._segment_valid)
+        results: list[Result] = []
+        if emit_frames:
+            results += [self._frame_result(out, i, self._meta[i]) for i in range(n_valid)]
+        self._push_tokens(out["token"][0], self._segment_valid[0], self._segment_index, self._meta)
+        self._filled = 0
+        results.append(self._global_step())
+        return results
+
+    def _run_local(self, feature: np.ndarray, valid: np.ndarray) -> dict[str, np.ndarray]:
+        t0 = time.perf_counter()
+        out = self.engine.local.run({"feature": feature, "valid": valid, "intrinsics": self.intrinsics})
+        self.stats.local.add((time.perf_counter() - t0) * 1e3)
+        return out
+
+    def _push_tokens(self, tokens: np.ndarray, valid: np.ndarray, frame_index: np.ndarray, metas: list) -> None:
+        """k tokens (k, D) of one aligned segment, padding included, so the ring keeps
+        segment alignment (K is a multiple of k) like an offline clip."""
+        self._ring.push_many(tokens, valid, frame_index)
+        last = int(np.flatnonzero(valid).max())
+        self._newest = metas[last]
+
+    def _global_step(self) -> ActionResult:
+        e = self.engine
+        t0 = time.perf_counter()
+        prob = e.global_.run({"token": self._ring.rows()[None], "valid": self._ring.valid()[None]})["action_prob"][0]
+        self.stats.global_.add((time.perf_counter() - t0) * 1e3)
+        idx = self._ring.frame_indices()[self._ring.valid()]
+        label, label_prob, changed = self._smoother.update(prob)
+        names = e.labels["actions"]
+        newest_index, newest_timestamp, newest_t_in, _ = self._newest
+        latency = (time.perf_counter() - newest_t_in) * 1e3
+        self.stats.frame_to_action.add(latency)
+        self.action_updates += 1
+        return ActionResult(frame_index=newest_index, timestamp_s=newest_timestamp, first_frame_index=int(idx.min()),
+                            window_frames=int(idx.size), top5=top_predictions(prob, names, 5),
+                            label=Prediction(names[label], label_prob), label_changed=changed,
+                            latency_ms=latency, action_prob=prob.copy())
+
+    def _frame_result(self, out: dict[str, np.ndarray], pos: int, meta) -> FrameResult:
+        e = self.engine
+        frame_index, timestamp_s, t_in, geometry = meta
+        joints2d = out["joints2d"][0, pos].copy()  # (J, 2) input px
+        joints3d = out["joints3d"][0, pos]
+        object_prob = out["object_prob"][0, pos].copy()
+        ht_prob = out["hand_type_prob"][0, pos].copy() if "hand_type_prob" in out else None
+        source_2d = geometry.to_source(joints2d)
+        hand_types = e.labels["hand_types"]
+        hands = []
+        for h, name in enumerate(e.hands):
+            sl = slice(h * JOINTS_PER_HAND, (h + 1) * JOINTS_PER_HAND)
+            hr = HandResult(name, source_2d[sl], joints3d[sl].copy())
+            if ht_prob is not None and name in e.typed_hands:
+                top = top_predictions(ht_prob[e.typed_hands.index(name)], hand_types, 3)
+                hr.hand_type, hr.hand_type_top3 = top[0], top
+            hands.append(hr)
+        obj = int(np.argmax(object_prob))
+        latency = (time.perf_counter() - t_in) * 1e3
+        self.stats.frame_to_pose.add(latency)
+        self.pose_results += 1
+        return FrameResult(frame_index, timestamp_s, hands, Prediction(e.labels["objects"][obj], float(object_prob[obj])),
+                           latency, joints2d, object_prob, ht_prob, out["token"][0, pos].copy())
+
+
+def resolve_intrinsics(engine: Engine, given: IntrinsicsSpec | Intrinsics | None, width: int,
+                       height: int) -> tuple[Intrinsics, str]:
+    """The camera at the source resolution and where it came from ("given", or the
+    bundle default scaled to the source)."""
+    if isinstance(given, IntrinsicsSpec):
+        return given.at(width, height), "given"
+    if isinstance(given, Intrinsics):
+        return given.scaled_to(width, height), "given"
+    default = engine.default_intrinsics()
+    return default.scaled_to(width, height), (f"bundle default at {default.width}x{default.height}, "
+                                              f"scaled to the source's {width}x{height}")
+
+
+class Run:
+    """One source streamed through an engine; iterate for results. Decoding runs in its
+    own thread (FrameReader); the results are produced in the iterating thread."""
+
+    def __init__(self, engine: Engine, source: str | int | Source, *, intrinsics=None, realtime=False, fps=None,
+                 queue_size=4, display_width=None, max_frames=None, log=None):
+        self.engine = engine
+        self.log = log or (lambda message: None)
+        self.source = source if isinstance(source, Source) else open_source(source, fps=fps, warn=self.log)
+        info = self.source.info
+        self.realtime = realtime
+        self.reader = FrameReader(self.source, spacing=engine.spacing, input_size=engine.input_size,
+                                  color_order=engine.color_order, realtime=realtime, fps=fps, queue_size=queue_size,
+                                  consumer_slots=1, display_width=display_width, max_frames=max_frames)
+        self.intrinsics_source, self.intrinsics_origin = resolve_intrinsics(engine, intrinsics, info.width, info.height)
+        if self.intrinsics_origin != "given":
+            self.log(f"intrinsics: {self.intrinsics_origin} (pass --intrinsics for your camera)")
+        self.intrinsics_input = self.reader.geometry.intrinsics_to_input(self.intrinsics_source)
+        self.stream = engine.open_stream(self.intrinsics_input.matrix(), self.reader.geometry)
+        self.stream.stats.decode = self.reader.decode_stats
+        # Sampled frames kept for drawing until their results arrive: a segment's worth
+        # plus what is in flight, preallocated.
+        self._display_keep = engine.k + engine.options.micro_batch + 1
+        self._display: list[np.ndarray] | None = None
+        if self.reader.display_size is not None:
+            w, h = self.reader.display_size
+            self._display = [np.zeros((h, w, 3), np.uint8) for _ in range(self._display_keep)]
+        self._display_index = [-1] * self._display_keep
+        self.status = "not started"
+        self.problem: str | None = None
+        self.watch: Stopwatch | None = None
+        self.rss_start_mb = rss_mb()
+        self.first_result_s: float | None = None
+        self._created = time.perf_counter()
+
+    def header(self) -> dict:
+        """The first line of results.jsonl."""
+        e, info = self.engine, self.source.info
+        return {"type": "header", "schema": RESULTS_SCHEMA, "version": RESULTS_VERSION, "model": e.describe(),
+                "source": {"name": info.name, "kind": info.kind, "live": self.reader.live, "width": info.width,
+                           "height": info.height, "fps": self.reader.fps, "frame_count": info.frame_count},
+                "stream": {"spacing": e.spacing, "segment_length": e.k, "clip_length": e.K,
+                           "pose_mode": e.options.pose_mode},
+                "geometry": {"crop": list(self.reader.geometry.crop), "input_size": list(e.input_size)},
+                "intrinsics": {"source": self.intrinsics_source.to_dict(), "input": self.intrinsics_input.to_dict(),
+                               "origin": self.intrinsics_origin},
+                "joint_names": list(JOINT_NAMES), "hands": list(e.hands), "typed_hands": list(e.typed_hands),
+                "labels": e.labels}
+
+    def display(self, frame_index: int) -> np.ndarray | None:
+        """The drawing copy (BGR) of a sampled frame whose results were just produced."""
+        if self._display is None:
+            return None
+        i = frame_index // self.engine.spacing % self._display_keep
+        return self._display[i] if self._display_index[i] == frame_index else None
+
+    def __enter__(self) -> "Run":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.reader.stop()
+        self.source.close()
+
+    def __iter__(self) -> Iterator[Result]:
+        self.watch = Stopwatch()
+        self.status = "running"
+        reader = self.reader.start()
+        stream = self.stream
+        try:
+            for slot in reader:
+                results = self._push(slot)
+                yield from self._emit(results)
+            yield from self._emit(stream.finish())
+            self.problem = reader.problem
+            self.status = "truncated" if self.problem else "complete"
+        except GeneratorExit:
+            self.status = "stopped"
+            raise
+        except KeyboardInterrupt:
+            self.status = "interrupted"
+            raise
+        finally:
+            if self.status == "running":
+                self.status = "error"
+            self.reader.stop()
+
+    def _push(self, slot: FrameSlot) -> list[Result]:
+        if self._display is not None:
+            i = slot.frame_index // self.engine.spacing % self._display_keep
+            np.copyto(self._display[i], slot.display)
+            self._display_index[i] = slot.frame_index
+        try:
+            return self.stream.push(slot.image, slot.frame_index, slot.timestamp_s, slot.t_in, slot.geometry)
+        finally:
+            self.reader.release(slot)
+
+    def _emit(self, results: list[Result]) -> Iterator[Result]:
+        if results and self.first_result_s is None:
+            self.first_result_s = time.perf_counter() - self._created
+        yield from results
+
+    def summary(self) -> dict:
+        """Counts, per-stage latency percentiles, throughput, CPU and memory of this run."""
+        r, s = self.reader, self.stream
+        wall = self.watch.wall_s() if self.watch else 0.0
+        return {"schema": SUMMARY_SCHEMA, "version": SUMMARY_VERSION, "status": self.status, "problem": self.problem,
+                "model": self.engine.describe(),
+                "source": {"name": self.source.info.name, "kind": self.source.info.kind, "live": r.live,
+                           "realtime": self.realtime, "fps": r.fps, "width": self.source.info.width,
+                           "height": self.source.info.height},
+                "frames": {"read": r.frames_read, "sampled": r.frames_sampled, "dropped": r.frames_dropped,
+                           "processed": s.frames_processed, "pose_results": s.pose_results,
+                           "action_updates": s.action_updates},
+                "latency_ms": s.stats.to_dict(),
+                "throughput": {"wall_s": round(wall, 3),
+                               "sampled_fps": round(s.frames_processed / wall, 3) if wall > 0 else 0.0,
+                               "cpu_percent": round(self.watch.cpu_percent(), 1) if self.watch else 0.0,
+                               "first_result_s": None if self.first_result_s is None else round(self.first_result_s, 4)},
+                "memory": {"peak_rss_mb": round(peak_rss_mb(), 1), "rss_start_mb": round(self.rss_start_mb, 1),
+                           "rss_end_mb": round(rss_mb(), 1)},
+                "settings": {"spacing": self.engine.spacing, "queue_size": r.queue_size,
+                             "micro_batch": self.engine.options.micro_batch,
+                             "pose_mode": self.engine.options.pose_mode, "precision": self.engine.options.precision,
+                             **self.engine.threads.to_dict()}}

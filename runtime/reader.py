@@ -1,0 +1,183 @@
+"""The decoding thread: sampling by spacing, preprocessing into preallocated slots, and
+the bounded queue between decoding and inference.
+
+Every `spacing`-th source frame is sampled; the others are only grabbed. A sampled frame
+is decoded, centre-cropped and resized into a free slot of a fixed pool (no per-frame
+allocation) and queued. The queue holds at most `queue_size` frames:
+  * file sources (not live): the reader waits for a free slot; nothing is dropped.
+  * live sources (camera, stream, or a file with realtime=True): the oldest queued frame
+    is dropped and counted, so latency never grows.
+realtime=True also paces a file at its frame rate, as a camera would deliver it.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import FrameGeometry, display_size
+from .sources import DEFAULT_FPS, Source, SourceError
+from .stats import LatencyStats
+
+
+@dataclass
+class FrameSlot:
+    """One preallocated sampled frame. image: (1, H, W, 3) uint8 model input; display:
+    (h, w, 3) uint8 BGR for drawing, or None when nothing is drawn."""
+
+    image: np.ndarray
+    display: np.ndarray | None
+    frame_index: int = -1  # index in the source (counting skipped frames)
+    timestamp_s: float = 0.0  # position in the source (frame_index / fps for files)
+    t_in: float = 0.0  # time.perf_counter() when the frame arrived (frame-in for latencies)
+    geometry: FrameGeometry | None = None
+
+
+class FrameReader:
+    """Reads a source in its own thread. Use as an iterator of FrameSlot; give every slot
+    back with `release` once its image (and display copy) has been used."""
+
+    def __init__(self, source: Source, *, spacing: int, input_size: tuple[int, int], color_order: str = "RGB",
+                 live: bool | None = None, realtime: bool = False, fps: float | None = None, queue_size: int = 4,
+                 consumer_slots: int = 1, display_width: int | None = None, max_frames: int | None = None):
+        if spacing < 1:
+            raise ValueError("spacing must be at least 1")
+        self.source = source
+        self.spacing = spacing
+        self.input_size = input_size
+        self.color_order = color_order
+        self.live = source.info.live or realtime if live is None else live
+        self.realtime = realtime
+        self.fps = fps or source.info.fps or DEFAULT_FPS
+        self.queue_size = max(1, queue_size)
+        self.max_frames = max_frames
+        info = source.info
+        self.geometry = FrameGeometry.plan(info.width, info.height, *input_size)
+        self.display_size = display_size(info.width, info.height, display_width) if display_width else None
+        W, H = input_size
+        # queue + what the consumer holds + the one being filled
+        pool = self.queue_size + max(1, consumer_slots) + 1
+        self._slots = [FrameSlot(np.zeros((1, H, W, 3), np.uint8),
+                                 None if self.display_size is None else
+                                 np.zeros((self.display_size[1], self.display_size[0], 3), np.uint8))
+                       for _ in range(pool)]
+        self._free = deque(self._slots)
+        self._ready: deque[FrameSlot] = deque()
+        self._cond = threading.Condition()
+        self._stop = False
+        self._done = False
+        self._thread = threading.Thread(target=self._run, name="fhtp-decode", daemon=True)
+        self._geometries = {(info.width, info.height): self.geometry}
+        self.frames_read = 0  # grabbed from the source
+        self.frames_sampled = 0  # every spacing-th frame
+        self.frames_dropped = 0  # sampled, then dropped because inference was behind (live only)
+        self.problem: str | None = None  # why reading stopped early (truncation, decode error)
+        self.decode_stats = LatencyStats()  # grab + retrieve + preprocess of a sampled frame
+        self.started_at = 0.0
+
+    # ------------------------------------------------------------------ consumer side
+    def start(self) -> "FrameReader":
+        self.started_at = time.perf_counter()
+        self._thread.start()
+        return self
+
+    def get(self, timeout: float | None = None) -> FrameSlot | None:
+        """The next sampled frame, or None at the end of the source (or after stop())."""
+        with self._cond:
+            while not self._ready and not self._done:
+                if not self._cond.wait(timeout):
+                    return None
+            return self._ready.popleft() if self._ready else None
+
+    def release(self, slot: FrameSlot) -> None:
+        with self._cond:
+            self._free.append(slot)
+            self._cond.notify_all()
+
+    def __iter__(self):
+        while True:
+            slot = self.get()
+            if slot is None:
+                return
+            yield slot
+
+    def stop(self) -> None:
+        """Stop reading (safe from any thread); queued frames are discarded."""
+        with self._cond:
+            self._stop = True
+            self._cond.notify_all()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=5.0)
+
+    @property
+    def queued(self) -> int:
+        return len(self._ready)
+
+    # ------------------------------------------------------------------ reader thread
+    def _acquire(self) -> FrameSlot | None:
+        with self._cond:
+            if self.live and len(self._ready) >= self.queue_size:
+                self._free.append(self._ready.popleft())  # drop the oldest: latency must not grow
+                self.frames_dropped += 1
+            while not self._free and not self._stop:
+                self._cond.wait()
+            return None if self._stop else self._free.popleft()
+
+    def _geometry_for(self, frame: np.ndarray) -> FrameGeometry:
+        h, w = frame.shape[:2]
+        g = self._geometries.get((w, h))
+        if g is None:  # an image sequence with mixed sizes: each size gets its own crop
+            g = self._geometries[(w, h)] = FrameGeometry.plan(w, h, *self.input_size)
+        return g
+
+    def _run(self) -> None:
+        import cv2
+
+        try:
+            index = 0
+            period = 1.0 / self.fps
+            while not self._stop:
+                if self.max_frames is not None and index >= self.max_frames:
+                    break
+                if self.realtime:
+                    due = self.started_at + index * period
+                    delay = due - time.perf_counter()
+                    if delay > 0:
+                        time.sleep(delay)
+                t0 = time.perf_counter()
+                if not self.source.grab():
+                    self.problem = self.source.end_problem()
+                    break
+                self.frames_read += 1
+                arrived = due if self.realtime else t0
+                if index % self.spacing == 0:
+                    self.frames_sampled += 1
+                    slot = self._acquire()
+                    if slot is None:
+                        break
+                    frame = self.source.retrieve()
+                    geometry = self._geometry_for(frame)
+                    geometry.prepare(frame, slot.image[0], self.color_order)
+                    if slot.display is not None:
+                        cv2.resize(frame, self.display_size, dst=slot.display, interpolation=cv2.INTER_AREA)
+                    slot.frame_index = index
+                    # camera/stream: time since start; files (paced or not): position in the file
+                    slot.timestamp_s = arrived - self.started_at if self.source.info.live else index / self.fps
+                    slot.t_in = arrived
+                    slot.geometry = geometry
+                    self.decode_stats.add((time.perf_counter() - t0) * 1e3)
+                    with self._cond:
+                        self._ready.append(slot)
+                        self._cond.notify_all()
+                index += 1
+        except SourceError as e:
+            self.problem = str(e)
+        except Exception as e:  # a decoder failure must end the stream, not hang the consumer
+            self.problem = f"{self.source.info.name}: reading failed ({type(e).__name__}: {e})"
+        finally:
+            with self._cond:
+                self._done = True
+                self._cond.notify_all()

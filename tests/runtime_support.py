@@ -1,0 +1,49 @@
+"""Helpers for the runtime tests: clips and images written with OpenCV, nothing downloaded."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+
+def clip_frame(i: int, width: int, height: int) -> np.ndarray:
+    """Frame i of a generated clip (BGR uint8): a flat grey whose level encodes i (i * 8
+    mod 256, readable after lossy coding to within a few levels) and a moving disc."""
+    frame = np.full((height, width, 3), (i * 8) % 256, np.uint8)
+    cx = int(width * (0.2 + 0.6 * ((i * 7) % 50) / 50))
+    cv2.circle(frame, (cx, height // 2), max(3, height // 6), (40, 160, 230), -1)
+    return frame
+
+
+def frame_level(frame: np.ndarray) -> int:
+    """The grey level clip_frame wrote (read at a corner, away from the disc)."""
+    return int(np.median(frame[:4, :4]))
+
+
+def write_clip(path: str | Path, frames: int = 24, width: int = 160, height: int = 90, fps: float = 30.0,
+               fourcc: str | None = None) -> Path:
+    """A short video: FFV1 (lossless) for .avi/.mkv, mp4v for .mp4, unless fourcc is given."""
+    path = Path(path)
+    code = fourcc or ("mp4v" if path.suffix == ".mp4" else "FFV1")
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*code), fps, (width, height))
+    assert writer.isOpened(), f"OpenCV cannot write {path} with {code}"
+    for i in range(frames):
+        writer.write(clip_frame(i, width, height))
+    writer.release()
+    return path
+
+
+def write_images(folder: str | Path, frames: int = 10, width: int = 64, height: int = 48, channels: int = 3,
+                 name: str = "frame_{i}.png") -> Path:
+    """An image sequence; channels 1 (grayscale), 3 or 4 (with alpha)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for i in range(frames):
+        img = clip_frame(i, width, height)
+        if channels == 1:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        elif channels == 4:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2BGRA)
+        cv2.imwrite(str(folder / name.format(i=i)), img)
+    return folder

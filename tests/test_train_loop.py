@@ -1,0 +1,67 @@
+"""The training loop on an in-memory dataset that follows the clip-batch contract:
+run-directory contents, checkpoints, and bit-exact resume."""
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from clip_fixture import RandomClips, collate
+from safetensors.torch import load_file
+from support import small_config
+
+from fhtp.models.checkpoint import load_checkpoint
+from fhtp.models.network import FHTP
+from fhtp.models.taxonomy import load_taxonomy
+from fhtp.train.loop import RunError, fit, read_metrics
+from fhtp.train.optim import TrainConfig
+
+INTRINSICS = {"fx": 1395.7, "fy": 1395.7, "cx": 935.7, "cy": 540.7, "width": 1920, "height": 1080}
+
+
+def run(run_dir, epochs, resume=False, **train):
+    cfg = small_config(dropout=0.1)  # dropout: the torch generator matters for bit-exactness
+    torch.manual_seed(0)
+    model = FHTP(cfg)
+    train_set, val_set = RandomClips(cfg, training=True), RandomClips(cfg, training=False)
+    tc = TrainConfig(**{"epochs": epochs, "batch_size": 2, "lr": 1e-3, "lr_step_epochs": 2, "workers": 0, "seed": 3,
+                        **train})
+    return fit(model, train_set, val_set, tc, run_dir, labels=train_set.labels, taxonomy=load_taxonomy(),
+               extra={"default_intrinsics": INTRINSICS}, resume=resume, collate_fn=collate, progress=False,
+               log=lambda line: None)
+
+
+def test_a_run_directory_holds_config_metrics_and_loadable_checkpoints(tmp_path):
+    result = run(tmp_path, epochs=2)
+    assert {p.name for p in tmp_path.iterdir()} >= {"config.json", "metrics.jsonl", "best.safetensors",
+                                                    "last.safetensors", "last.state.safetensors"}
+    config = json.loads((tmp_path / "config.json").read_text())
+    assert config["model"]["d_model"] == 32 and config["train"]["epochs"] == 2
+    lines = read_metrics(tmp_path)
+    assert [line["epoch"] for line in lines] == [1, 2]
+    assert {"action_video_acc", "hand_type_acc", "mepe_mm"} <= set(lines[0]["val"])
+    last = load_checkpoint(tmp_path / "last.safetensors")
+    assert last.extra["epoch"] == 2
+    assert last.extra["default_intrinsics"] == INTRINSICS
+    assert load_checkpoint(tmp_path / "best.safetensors").extra["epoch"] == result.best["epoch"]
+
+
+def test_resume_continues_bit_exactly(tmp_path):
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    run(straight, epochs=3)
+    run(split, epochs=1)
+    run(split, epochs=3, resume=True)  # the lr steps at epoch 2: the schedule must be restored too
+    a, b = load_file(straight / "last.safetensors"), load_file(split / "last.safetensors")
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    drop = ("epoch_s", "elapsed_s")
+    la = [{k: v for k, v in line.items() if k not in drop} for line in read_metrics(straight)]
+    lb = [{k: v for k, v in line.items() if k not in drop} for line in read_metrics(split)]
+    assert la == lb
+
+
+def test_starting_over_an_existing_run_is_refused(tmp_path):
+    run(tmp_path, epochs=1)
+    with pytest.raises(RunError, match="--resume"):
+        run(tmp_path, epochs=1)

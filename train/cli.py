@@ -1,0 +1,227 @@
+"""fhtp-train and fhtp-eval.
+
+    fhtp-train --preset tiny --data synth --root /data/synth-fpha --out runs/tiny
+    fhtp-train --out runs/tiny --resume --epochs 20
+    torchrun --nproc_per_node 2 -m fhtp.train.cli --preset tiny --data synth --root ... --out ...
+    fhtp-eval runs/tiny/best.safetensors --data synth --root /data/synth-fpha --split test --out runs/tiny/eval
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from fhtp.models.config import ConfigError, available_presets, preset_config
+
+DATA_KINDS = ("fpha", "h2o", "synth")
+
+
+def _user_error_types() -> tuple[type[BaseException], ...]:
+    """The library errors that mean bad input: each becomes one line and exit status 1."""
+    from fhtp.models.checkpoint import CheckpointError
+    from fhtp.models.taxonomy import TaxonomyError
+
+    from .loop import RunError
+    from .train_state import TrainStateError
+
+    types: list[type[BaseException]] = [ConfigError, CheckpointError, TaxonomyError, RunError, TrainStateError]
+    with contextlib.suppress(ImportError):
+        from . import data
+
+        types += [t for t in (getattr(data, "DataError", None),) if isinstance(t, type)]
+    return tuple(types)
+
+
+@contextlib.contextmanager
+def user_errors():
+    try:
+        yield
+    except _user_error_types() as e:
+        raise click.ClickException(str(e).splitlines()[0] if str(e) else type(e).__name__) from None
+    except FileNotFoundError as e:
+        raise click.ClickException(f"{e.filename}: not found") from None
+
+
+def _device(name: str):
+    from . import distributed as D
+
+    try:
+        return D.init_distributed(name)
+    except (RuntimeError, ValueError) as e:
+        raise click.ClickException(str(e)) from None
+
+
+# ---------------------------------------------------------------------- fhtp-train
+@click.command("fhtp-train", context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--preset", type=click.Choice(available_presets()), help="Model preset (required unless --resume).")
+@click.option("--data", "data_kind", type=click.Choice(DATA_KINDS), help="Dataset format; synth = a tree written by fhtp-synth.")
+@click.option("--root", type=click.Path(file_okay=False), help="Dataset root folder.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Model config override (repeatable), e.g. --set d_model=64.")
+@click.option("--out", "run_dir", required=True, type=click.Path(file_okay=False), help="Run directory (created).")
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint, bit-exactly.")
+@click.option("--epochs", type=click.IntRange(min=1), help="Epochs in total (with --resume: extends the run).")
+@click.option("--batch-size", type=click.IntRange(min=1), help="Clips per step per process.")
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), help="Initial learning rate.")
+@click.option("--lr-step", "lr_step_epochs", type=click.IntRange(min=1), help="Divide the lr by 1/gamma every N epochs.")
+@click.option("--grad-clip", "grad_clip_norm", type=click.FloatRange(min=0), help="Max gradient L2 norm (0 = off).")
+@click.option("--clips-per-sequence", type=click.IntRange(min=1), help="Random clips drawn per training sequence per epoch.")
+@click.option("--workers", type=click.IntRange(min=0), help="DataLoader workers per process.")
+@click.option("--cache-dir", type=click.Path(file_okay=False), help="Decoded-frame cache of the data layer.")
+@click.option("--text-cache-dir", type=click.Path(file_okay=False), help="Where CLIP weights are cached (never downloaded).")
+@click.option("--hand-type-labels", type=click.Path(exists=True), help="Hand-type labels (FHTP's CSV or a plain label file/folder).")
+@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+@click.option("--amp", is_flag=True, default=None, help="Mixed precision (float16 on CUDA, bfloat16 on CPU).")
+@click.option("--seed", type=int, help="Seed of initialisation, data order and augmentation.")
+@click.option("--no-progress", is_flag=True, help="No progress bar (one line per epoch still).")
+def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batch_size, lr, lr_step_epochs,
+               grad_clip_norm, clips_per_sequence, workers, cache_dir, text_cache_dir, hand_type_labels, device, amp,
+               seed, no_progress):
+    """Train an FHTP model; writes config.json, metrics.jsonl, best/last checkpoints into --out.
+
+    Training settings come from the preset (see fhtp.train.optim.TRAIN_PRESETS) and the
+    options above; model settings from the preset and --set.
+    """
+    from fhtp.models.config import FHTPConfig
+
+    from . import distributed as D
+    from .experiment import DataSpec, build_model, checkpoint_extra, prepare_data
+    from fhtp.models.checkpoint import load_checkpoint
+
+    from .loop import LAST, fit, read_run_config
+    from .optim import TrainConfig, train_preset
+
+    cli_train = dict(epochs=epochs, batch_size=batch_size, lr=lr, lr_step_epochs=lr_step_epochs,
+                     grad_clip_norm=grad_clip_norm, clips_per_sequence=clips_per_sequence, workers=workers, seed=seed,
+                     amp=amp)
+    with user_errors():
+        if resume:
+            if preset or overrides:
+                raise click.UsageError("--resume continues the run with its own config; drop --preset and --set")
+            saved = read_run_config(run_dir)
+            cfg = FHTPConfig.from_dict(saved["model"], source=f"{run_dir}/config.json")
+            changed = {k: v for k, v in cli_train.items() if v is not None and k != "epochs"}
+            if changed:
+                raise click.UsageError(f"--resume keeps the run's training settings; only --epochs may change "
+                                       f"(got {', '.join('--' + k.replace('_', '-') for k in changed)})")
+            train_cfg = TrainConfig.from_dict(saved["train"]).replace(epochs=epochs)
+            d = saved.get("data") or {}
+            spec = DataSpec(data=data_kind or d.get("data"), root=root or d.get("root"),
+                            cache_dir=cache_dir or d.get("cache_dir"),
+                            hand_type_labels=hand_type_labels or d.get("hand_type_labels"))
+            overrides = ()
+        else:
+            if not preset:
+                raise click.UsageError("--preset is required (or --resume to continue a run)")
+            if not data_kind or not root:
+                raise click.UsageError("--data and --root are required")
+            cfg = preset_config(preset).with_overrides(list(overrides))
+            train_cfg = train_preset(preset).replace(**cli_train)
+            spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir, hand_type_labels=hand_type_labels)
+        if not spec.data or not spec.root:
+            raise click.UsageError("--data and --root are required")
+        if not Path(spec.root).is_dir():
+            raise click.BadParameter(f"{spec.root}: not a folder", param_hint="--root")
+        if not resume and (Path(run_dir) / LAST).exists():
+            raise click.UsageError(f"{run_dir} already holds a run; pass --resume to continue it or choose another --out")
+
+        ctx = _device(device)
+        try:
+            prepared = prepare_data(spec, cfg, list(overrides), seed=train_cfg.seed)
+            if resume:
+                if _label_sizes(prepared.cfg) != _label_sizes(cfg):
+                    raise ConfigError(f"{spec.root}: the data's label spaces {_label_sizes(prepared.cfg)} differ from "
+                                      f"the run's {_label_sizes(cfg)}")
+                # The weights (text table included) come from the run's last checkpoint.
+                model = load_checkpoint(Path(run_dir) / LAST).model
+            else:
+                model = build_model(prepared.cfg, prepared.taxonomy, text_cache_dir, seed=train_cfg.seed)
+            if ctx.is_main:
+                n = sum(p.numel() for p in model.parameters())
+                click.echo(f"fhtp-train: {model.cfg.preset} model, {n / 1e6:.2f} M parameters, "
+                           f"{len(prepared.train_set)} training sequences, "
+                           f"{len(prepared.val_set) if prepared.val_set is not None else 0} validation windows, "
+                           f"{ctx.world_size} process(es) on {ctx.device}", err=True)
+            result = fit(model, prepared.train_set, prepared.val_set, train_cfg, run_dir,
+                         labels=prepared.train_set.labels, taxonomy=prepared.taxonomy, run_info=spec.to_dict(),
+                         extra=checkpoint_extra(prepared, spec), ctx=ctx, resume=resume, progress=not no_progress,
+                         log=lambda line: click.echo(line, err=True))
+        finally:
+            D.shutdown(ctx)
+    if ctx.is_main:
+        best = result.best
+        click.echo(json.dumps({"run_dir": str(result.run_dir), "epochs": result.epochs, "best": best,
+                               "elapsed_s": round(result.elapsed_s, 1)}))
+
+
+def _label_sizes(cfg) -> dict:
+    return {k: getattr(cfg, k) for k in ("num_hands", "num_actions", "num_objects", "num_hand_types")}
+
+
+# ---------------------------------------------------------------------- fhtp-eval
+@click.command("fhtp-eval", context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("checkpoint", type=click.Path(dir_okay=True))
+@click.option("--data", "data_kind", type=click.Choice(DATA_KINDS), required=True)
+@click.option("--root", type=click.Path(file_okay=False), required=True)
+@click.option("--split", type=click.Choice(["train", "val", "test"]), default="test", show_default=True)
+@click.option("--out", "out_dir", type=click.Path(file_okay=False),
+              help="Where metrics.json, metrics.md and the PNGs go (default: beside the checkpoint, eval-SPLIT/).")
+@click.option("--per-action", is_flag=True, help="Add a breakdown by ground-truth action.")
+@click.option("--batch-size", type=click.IntRange(min=1), default=4, show_default=True)
+@click.option("--workers", type=click.IntRange(min=0), default=2, show_default=True)
+@click.option("--cache-dir", type=click.Path(file_okay=False), help="Decoded-frame cache of the data layer.")
+@click.option("--hand-type-labels", type=click.Path(exists=True))
+@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+@click.option("--amp", is_flag=True)
+def eval_main(checkpoint, data_kind, root, split, out_dir, per_action, batch_size, workers, cache_dir, hand_type_labels,
+              device, amp):
+    """Evaluate CHECKPOINT (an fhtp .safetensors) on one split: JSON, Markdown and PNG plots."""
+    with user_errors():
+        if not Path(root).is_dir():
+            raise click.BadParameter(f"{root}: not a folder", param_hint="--root")
+        report, paths = evaluate_checkpoint(checkpoint, data_kind, root, split, out_dir=out_dir, per_action=per_action,
+                                            batch_size=batch_size, workers=workers, cache_dir=cache_dir,
+                                            hand_type_labels=hand_type_labels, device=device, amp=amp)
+    from .evaluate import report_markdown
+
+    click.echo(report_markdown(report, title=f"{Path(checkpoint).name} on {data_kind} {split}"))
+    click.echo(f"wrote {', '.join(str(p) for p in paths)}", err=True)
+
+
+def evaluate_checkpoint(checkpoint, data_kind: str, root: str, split: str = "test", *, out_dir=None,
+                        per_action: bool = False, batch_size: int = 4, workers: int = 0, cache_dir=None,
+                        hand_type_labels=None, device: str = "cpu", amp: bool = False):
+    """Load, check against the data, predict, report. Returns (EvalReport, written paths)."""
+    from torch.utils.data import DataLoader
+
+    from fhtp.models.checkpoint import CheckpointError, load_checkpoint
+
+    from .evaluate import compute_report, predict, write_report
+    from .experiment import DataSpec, data_facts, open_split
+
+    ckpt = load_checkpoint(checkpoint)  # refuses pickles and mis-shaped weights with one line
+    from .data import collate_clips
+
+    cfg = ckpt.config
+    spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir, hand_type_labels=hand_type_labels)
+    dataset = open_split(spec, split, cfg, ckpt.taxonomy, training=False)
+    facts = data_facts(dataset, ckpt.taxonomy)
+    wrong = [f"{k} {getattr(cfg, k)} vs {facts[k]}" for k in facts if getattr(cfg, k) != facts[k]]
+    if wrong:
+        raise CheckpointError(f"{checkpoint}: the model does not fit {root} {split} ({'; '.join(wrong)})")
+    if dataset.labels.actions != ckpt.labels.actions or dataset.labels.objects != ckpt.labels.objects:
+        raise CheckpointError(f"{checkpoint}: the model's action/object names differ from those of {root}")
+    ctx_device = _device(device).device
+    model = ckpt.model.to(ctx_device)
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers, collate_fn=collate_clips)
+    report = compute_report(predict(model, loader, ctx_device, amp), ckpt.labels, per_action=per_action)
+    out = Path(out_dir) if out_dir else Path(checkpoint).resolve().parent / f"eval-{split}"
+    paths = write_report(report, out, ckpt.labels, extra={"checkpoint": str(checkpoint), "data": data_kind,
+                                                           "root": str(root), "split": split})
+    return report, paths
+
+
+if __name__ == "__main__":  # torchrun -m fhtp.train.cli ...
+    sys.exit(train_main())

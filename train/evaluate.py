@@ -1,0 +1,341 @@
+"""Evaluate a model on one split: run it over the deterministic covering windows, collect
+per-window and per-frame predictions, and reduce them to the paper's metrics
+(fhtp.train.metrics) as a typed report, a JSON file, a Markdown table and PNG plots.
+
+Frames: each (video, frame_index) is evaluated once (the first window that covers it), on
+real (unpadded) frames; a hand's pose counts only where that hand is annotated
+(joints_valid), object and hand-type labels only where known (>= 0).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from fhtp.models.checkpoint import Labels
+from fhtp.runtime.skeleton import JOINTS_PER_HAND, hand_names
+
+from . import metrics as M
+
+
+@dataclass
+class Predictions:
+    """A model's outputs over one split. W windows, F distinct real frames."""
+
+    num_hands: int
+    typed_hands: int  # Hn: hands with a hand-type output (the last Hn hands)
+    window_video: list[str]
+    window_action: np.ndarray  # (W,) int64, -1 unknown
+    window_logits: np.ndarray  # (W, A) float32
+    frame_video: list[str]  # (F,)
+    frame_index: np.ndarray  # (F,) int64
+    joints3d_pred_m: np.ndarray  # (F, J, 3)
+    joints3d_gt_m: np.ndarray  # (F, J, 3)
+    joints_valid: np.ndarray  # (F, hands) bool
+    object_pred: np.ndarray  # (F,)
+    object_gt: np.ndarray  # (F,)
+    hand_type_pred: np.ndarray | None  # (F, Hn) or None without a hand-type head
+    hand_type_gt: np.ndarray  # (F, Hn)
+
+
+@torch.no_grad()
+def predict(model: torch.nn.Module, loader, device: torch.device | str = "cpu", amp: bool = False) -> Predictions:
+    """Run the model (eval mode) over a loader of collated clip batches."""
+    model.eval()
+    device = torch.device(device)
+    cfg = model.cfg
+    Hn = cfg.num_typed_hands
+    w_video, w_action, w_logits = [], [], []
+    frames: dict[str, list] = {k: [] for k in ("video", "index", "pred", "gt", "jvalid", "opred", "ogt", "tpred", "tgt")}
+    seen: set[tuple[str, int]] = set()
+    for batch in loader:
+        with autocast(device, amp):
+            out = model(batch["frames"].to(device), batch["valid"].to(device), batch["intrinsics"].to(device))
+        logits = out["action_logits"].float().cpu().numpy()
+        pred3d = out["joints3d"].float().cpu().numpy()
+        obj = out["object_logits"].argmax(-1).cpu().numpy()
+        types = out["hand_type_logits"].argmax(-1).cpu().numpy() if "hand_type_logits" in out else None
+        valid = batch["valid"].numpy()
+        findex = batch["frame_index"].numpy()
+        for b, video in enumerate(batch["sequence"]):
+            w_video.append(video)
+            w_action.append(int(batch["action"][b]))
+            w_logits.append(logits[b])
+            for t in np.nonzero(valid[b])[0]:
+                key = (video, int(findex[b, t]))
+                if key in seen:
+                    continue
+                seen.add(key)
+                frames["video"].append(video)
+                frames["index"].append(key[1])
+                frames["pred"].append(pred3d[b, t])
+                frames["gt"].append(batch["joints3d"][b, t].numpy())
+                frames["jvalid"].append(batch["joints_valid"][b, t].numpy())
+                frames["opred"].append(obj[b, t])
+                frames["ogt"].append(int(batch["object"][b, t]))
+                frames["tgt"].append(batch["hand_type"][b, t, -Hn:].numpy())
+                if types is not None:
+                    frames["tpred"].append(types[b, t])
+    J = cfg.num_joints
+
+    def stack(key, shape, dtype):
+        return np.asarray(frames[key], dtype=dtype).reshape((-1, *shape))
+
+    return Predictions(
+        num_hands=cfg.num_hands, typed_hands=Hn,
+        window_video=w_video, window_action=np.asarray(w_action, dtype=np.int64),
+        window_logits=np.asarray(w_logits, dtype=np.float32).reshape(-1, cfg.num_actions),
+        frame_video=frames["video"], frame_index=np.asarray(frames["index"], dtype=np.int64),
+        joints3d_pred_m=stack("pred", (J, 3), np.float64), joints3d_gt_m=stack("gt", (J, 3), np.float64),
+        joints_valid=stack("jvalid", (cfg.num_hands,), bool),
+        object_pred=np.asarray(frames["opred"], dtype=np.int64), object_gt=np.asarray(frames["ogt"], dtype=np.int64),
+        hand_type_pred=stack("tpred", (Hn,), np.int64) if cfg.has_hand_type_head else None,
+        hand_type_gt=stack("tgt", (Hn,), np.int64),
+    )
+
+
+def autocast(device: torch.device, enabled: bool):
+    """Mixed precision: float16 on CUDA, bfloat16 on CPU (a no-op when disabled)."""
+    dtype = torch.float16 if device.type == "cuda" else torch.bfloat16
+    return torch.autocast(device_type=device.type, dtype=dtype, enabled=enabled)
+
+
+# ---------------------------------------------------------------------- the report
+@dataclass
+class EvalReport:
+    """Every figure fhtp-eval reports. Accuracies are fractions; distances in mm."""
+
+    num_hands: int
+    videos: int
+    windows: int
+    frames: int
+    action_video: M.Accuracy
+    action_window: M.Accuracy
+    object: M.Accuracy
+    hand_type: dict[str, M.Accuracy]  # per typed hand (right / left)
+    pose: dict[str, M.HandPoseMetrics]  # per hand
+    action_confusion: np.ndarray = field(repr=False)  # (A, A) per video, rows = ground truth
+    per_action: dict[str, dict] | None = None
+
+    # ---- summaries over hands (the mean of the per-hand figures)
+    def _mean(self, pick) -> float | None:
+        values = [pick(m) for m in self.pose.values()]
+        values = [v for v in values if v is not None]
+        return float(np.mean(values)) if values else None
+
+    @property
+    def mepe_mm(self) -> float | None:
+        return self._mean(lambda m: m.camera.epe_mean_mm)
+
+    @property
+    def mepe_ra_mm(self) -> float | None:
+        return self._mean(lambda m: m.root_aligned.epe_mean_mm)
+
+    @property
+    def auc_camera(self) -> float | None:
+        return self._mean(lambda m: m.camera.auc)
+
+    @property
+    def auc_root_aligned(self) -> float | None:
+        return self._mean(lambda m: m.root_aligned.auc)
+
+    @property
+    def hand_type_accuracy(self) -> float | None:
+        """Over all typed hands' known frames together."""
+        correct = sum(a.correct for a in self.hand_type.values())
+        total = sum(a.total for a in self.hand_type.values())
+        return correct / total if total else None
+
+    def summary(self) -> dict[str, float | None]:
+        """The headline numbers (validation logs, the ablation)."""
+        return {
+            "action_video_acc": self.action_video.value,
+            "action_window_acc": self.action_window.value,
+            "object_acc": self.object.value,
+            "hand_type_acc": self.hand_type_accuracy,
+            "mepe_mm": self.mepe_mm,
+            "mepe_ra_mm": self.mepe_ra_mm,
+            "auc_camera": self.auc_camera,
+            "auc_root_aligned": self.auc_root_aligned,
+        }
+
+    def to_dict(self) -> dict:
+        return {
+            "summary": self.summary(),
+            "counts": {"videos": self.videos, "windows": self.windows, "frames": self.frames},
+            "action": {"video": self.action_video.to_dict(), "window": self.action_window.to_dict(),
+                       "confusion_video": self.action_confusion.tolist()},
+            "object": self.object.to_dict(),
+            "hand_type": {h: a.to_dict() for h, a in self.hand_type.items()},
+            "pose": {h: m.to_dict() for h, m in self.pose.items()},
+            "per_action": self.per_action,
+        }
+
+
+def compute_report(preds: Predictions, labels: Labels, per_action: bool = False) -> EvalReport:
+    """Reduce predictions to the metrics. per_action adds a breakdown by ground-truth action."""
+    report = _report(preds, len(labels.actions))
+    if per_action:
+        report.per_action = {}
+        video_action = dict(zip(*_video_targets(preds)))
+        for a, name in enumerate(labels.actions):
+            videos = {v for v, t in video_action.items() if t == a}
+            if not videos:
+                continue
+            sub = _report(_subset(preds, videos), len(labels.actions))
+            report.per_action[name] = {"videos": sub.videos, **sub.summary()}
+    return report
+
+
+def _video_targets(preds: Predictions) -> tuple[list[str], list[int]]:
+    va = M.video_actions(preds.window_logits, preds.window_video, preds.window_action)
+    return va.videos, va.target.tolist()
+
+
+def _report(preds: Predictions, num_actions: int) -> EvalReport:
+    names = hand_names(preds.num_hands)
+    va = M.video_actions(preds.window_logits, preds.window_video, preds.window_action)
+    window_pred = preds.window_logits.argmax(axis=1) if len(preds.window_logits) else np.zeros(0, np.int64)
+    pose = {}
+    for h, name in enumerate(names):
+        sl = slice(h * JOINTS_PER_HAND, (h + 1) * JOINTS_PER_HAND)
+        keep = preds.joints_valid[:, h]
+        pose[name] = M.hand_pose_metrics(preds.joints3d_pred_m[keep, sl], preds.joints3d_gt_m[keep, sl], preds.num_hands)
+    hand_type = {}
+    if preds.hand_type_pred is not None:
+        for i, name in enumerate(names[-preds.typed_hands:]):
+            hand_type[name] = M.frame_accuracy(preds.hand_type_pred[:, i], preds.hand_type_gt[:, i])
+    return EvalReport(
+        num_hands=preds.num_hands, videos=len(va.videos), windows=len(preds.window_video),
+        frames=len(preds.frame_video),
+        action_video=va.accuracy(), action_window=M.frame_accuracy(window_pred, preds.window_action),
+        object=M.frame_accuracy(preds.object_pred, preds.object_gt), hand_type=hand_type, pose=pose,
+        action_confusion=M.confusion_matrix(va.pred, va.target, num_actions),
+    )
+
+
+def _subset(preds: Predictions, videos: set[str]) -> Predictions:
+    w = np.array([v in videos for v in preds.window_video], dtype=bool)
+    f = np.array([v in videos for v in preds.frame_video], dtype=bool)
+
+    def pick(values, mask):
+        return [v for v, m in zip(values, mask) if m]
+
+    return Predictions(
+        num_hands=preds.num_hands, typed_hands=preds.typed_hands,
+        window_video=pick(preds.window_video, w), window_action=preds.window_action[w],
+        window_logits=preds.window_logits[w], frame_video=pick(preds.frame_video, f),
+        frame_index=preds.frame_index[f], joints3d_pred_m=preds.joints3d_pred_m[f],
+        joints3d_gt_m=preds.joints3d_gt_m[f], joints_valid=preds.joints_valid[f],
+        object_pred=preds.object_pred[f], object_gt=preds.object_gt[f],
+        hand_type_pred=None if preds.hand_type_pred is None else preds.hand_type_pred[f],
+        hand_type_gt=preds.hand_type_gt[f],
+    )
+
+
+# ---------------------------------------------------------------------- output
+def _pct(x: float | None) -> str:
+    return "n/a" if x is None else f"{100.0 * x:.2f}"
+
+
+def _num(x: float | None, digits: int = 2) -> str:
+    return "n/a" if x is None else f"{x:.{digits}f}"
+
+
+def report_markdown(report: EvalReport, title: str = "fhtp-eval") -> str:
+    """The report as Markdown: a summary table, a per-hand pose table, and the per-action breakdown."""
+    s = report.summary()
+    lines = [f"## {title}", "",
+             f"{report.videos} videos, {report.windows} windows, {report.frames} frames.", "",
+             "| metric | value |", "|---|---|",
+             f"| action accuracy, per video (%) | {_pct(s['action_video_acc'])} |",
+             f"| action accuracy, per window (%) | {_pct(s['action_window_acc'])} |",
+             f"| object accuracy, per frame (%) | {_pct(s['object_acc'])} |"]
+    for hand, acc in report.hand_type.items():
+        lines.append(f"| hand-type accuracy, {hand} hand, per frame (%) | {_pct(acc.value)} |")
+    lines += [f"| MEPE (mm) | {_num(s['mepe_mm'])} |", f"| MEPE-RA (mm) | {_num(s['mepe_ra_mm'])} |", ""]
+    cam = M.camera_range(report.num_hands)
+    ra = M.ROOT_ALIGNED_RANGE
+    lines += [f"| hand | frames | MEPE (mm) | AUC {cam.start_mm:g}-{cam.stop_mm:g} mm | MEPE-RA (mm) | "
+              f"AUC-RA {ra.start_mm:g}-{ra.stop_mm:g} mm |", "|---|---|---|---|---|---|"]
+    for hand, m in report.pose.items():
+        lines.append(f"| {hand} | {m.camera.frames} | {_num(m.camera.epe_mean_mm)} | {_num(m.camera.auc, 3)} | "
+                     f"{_num(m.root_aligned.epe_mean_mm)} | {_num(m.root_aligned.auc, 3)} |")
+    if report.per_action:
+        lines += ["", "| action | videos | video acc (%) | window acc (%) | hand-type acc (%) | MEPE (mm) |",
+                  "|---|---|---|---|---|---|"]
+        for name, row in report.per_action.items():
+            lines.append(f"| {name} | {row['videos']} | {_pct(row['action_video_acc'])} | {_pct(row['action_window_acc'])} | "
+                         f"{_pct(row['hand_type_acc'])} | {_num(row['mepe_mm'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(report: EvalReport, out_dir: str | Path, labels: Labels, extra: dict | None = None) -> list[Path]:
+    """metrics.json, metrics.md, pck_curves.png and confusion_actions.png in out_dir."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    data = report.to_dict()
+    data["labels"] = {"actions": labels.actions}
+    if extra:
+        data["source"] = extra
+    paths = [out / "metrics.json", out / "metrics.md", out / "pck_curves.png", out / "confusion_actions.png"]
+    paths[0].write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    paths[1].write_text(report_markdown(report), encoding="utf-8")
+    plot_pck_curves(report, paths[2])
+    plot_confusion(report.action_confusion, labels.actions, paths[3])
+    return paths
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_pck_curves(report: EvalReport, path: str | Path) -> None:
+    """Two panels: camera-space and root-aligned 3D PCK against the threshold (mm), one line per hand."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, space, title in ((axes[0], "camera", "3D PCK, camera space"), (axes[1], "root_aligned", "3D PCK, root-aligned")):
+        for hand, m in report.pose.items():
+            pm = getattr(m, space)
+            if pm.pck_curve:
+                ax.plot(pm.thresholds_mm, pm.pck_curve, label=f"{hand} (AUC {pm.auc:.3f})")
+        ax.set_title(title)
+        ax.set_xlabel("threshold (mm)")
+        ax.set_ylabel("PCK")
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_confusion(matrix: np.ndarray, names: list[str], path: str | Path) -> None:
+    """Row-normalised confusion matrix of the per-video action predictions."""
+    plt = _pyplot()
+    rows = matrix.sum(axis=1, keepdims=True)
+    norm = matrix / np.where(rows == 0, 1, rows)
+    n = len(names)
+    size = max(5.0, 0.28 * n + 2)
+    fig, ax = plt.subplots(figsize=(size, size))
+    im = ax.imshow(norm, vmin=0, vmax=1, cmap="Blues")
+    ax.set_xticks(range(n))
+    ax.set_yticks(range(n))
+    fontsize = 8 if n <= 20 else 5
+    ax.set_xticklabels(names, rotation=90, fontsize=fontsize)
+    ax.set_yticklabels(names, fontsize=fontsize)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("ground truth")
+    ax.set_title("action confusion (per video, row-normalised)")
+    fig.colorbar(im, ax=ax, fraction=0.046)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,312 @@
+"""The training loop: epochs of Adam steps on random clips, validation after each epoch,
+checkpoints and a resumable state in the run directory.
+
+Run directory:
+    config.json              {"model": FHTPConfig, "train": TrainConfig, "data": {...}}
+    metrics.jsonl            one JSON line per epoch: train losses, validation summary, lr, times
+    last.safetensors         the model after the latest epoch (an fhtp checkpoint)
+    last.state.safetensors   optimizer, schedule, scaler, epoch, best score, RNG of every rank
+    best.safetensors         the model with the best validation score so far
+
+Resume continues bit-exactly: the state restores everything the next epoch draws from, and
+the data order of epoch e depends only on (seed, e) (DistributedSampler.set_epoch).
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import torch
+from torch.utils.data import DataLoader, Dataset, DistributedSampler
+
+from fhtp.models.checkpoint import Labels, load_state_checked, save_checkpoint
+from fhtp.models.network import FHTP
+from fhtp.models.taxonomy import Taxonomy
+
+from . import distributed as D
+from .evaluate import autocast, compute_report, predict
+from .losses import fhtp_loss
+from .optim import TrainConfig, build_optimizer
+from .train_state import TrainState, capture_rng_state, load_train_state, restore_rng_state, save_train_state
+
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.jsonl"
+LAST = "last.safetensors"
+LAST_STATE = "last.state.safetensors"
+BEST = "best.safetensors"
+LOSS_KEYS = ("total", "action", "pose2d", "depth", "object", "hand_type")
+
+
+class RunError(ValueError):
+    """The run directory cannot be started or resumed as asked; the message says why."""
+
+
+@dataclass
+class FitResult:
+    run_dir: Path
+    epochs: int  # epochs completed
+    best: dict  # the best validation summary, with its epoch and elapsed_s
+    elapsed_s: float
+    history: list[dict] = field(default_factory=list)  # this call's metrics lines
+
+
+class RepeatedDataset(Dataset):
+    """Each item `repeats` times: with random windows, one epoch sees several clips per sequence."""
+
+    def __init__(self, dataset: Dataset, repeats: int):
+        self.dataset, self.repeats = dataset, repeats
+
+    def __len__(self) -> int:
+        return len(self.dataset) * self.repeats
+
+    def __getitem__(self, i: int):
+        return self.dataset[i % len(self.dataset)]
+
+
+def selection_score(summary: dict) -> tuple[float, float]:
+    """Validation ranking: action accuracy per video first, then lower MEPE."""
+    acc = summary.get("action_video_acc")
+    mepe = summary.get("mepe_mm")
+    return (-1.0 if acc is None else acc, -math.inf if mepe is None else -mepe)
+
+
+def _default_collate():
+    from .data import collate_clips
+
+    return collate_clips
+
+
+def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: TrainConfig, run_dir: str | Path, *,
+        labels: Labels, taxonomy: Taxonomy, run_info: dict | None = None, extra: dict | None = None,
+        ctx: D.DistContext = D.DistContext(), resume: bool = False, collate_fn: Callable | None = None,
+        log: Callable[[str], None] | None = None, progress: bool = True) -> FitResult:
+    """Train `model` (an unwrapped FHTP on the CPU) for train_cfg.epochs epochs.
+
+    run_info: JSON saved in config.json under "data" (dataset kind, root, ...); extra: JSON put
+    into every checkpoint's metadata (e.g. default_intrinsics). With resume=True the run
+    directory's last checkpoint and state are loaded first and training continues after them.
+    Every rank calls fit; rank 0 alone validates and writes files.
+    """
+    train_cfg.validate()
+    cfg = model.cfg
+    run_dir = Path(run_dir)
+    collate_fn = collate_fn or _default_collate()
+    log = log or (lambda line: print(line, flush=True))
+    say = log if ctx.is_main else (lambda line: None)
+    device = ctx.device
+    amp = bool(train_cfg.amp)
+
+    if ctx.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    D.barrier(ctx)
+    if not resume and (run_dir / LAST).exists():
+        raise RunError(f"{run_dir}: already holds a run ({LAST}); pass --resume to continue it or choose another --out")
+
+    start_epoch, best, elapsed = 0, {}, 0.0
+    state = None
+    if resume:
+        state, weights = _read_resume(run_dir)
+        load_state_checked(model, weights, str(run_dir / LAST))
+        start_epoch, best, elapsed = state.epoch, state.best, state.elapsed_s
+    model.to(device)
+    optimizer, scheduler = build_optimizer(model, train_cfg)
+    scaler = torch.amp.GradScaler("cuda", enabled=amp and device.type == "cuda")
+    if state is not None:
+        optimizer.load_state_dict(state.optimizer)
+        scheduler.load_state_dict(state.scheduler)
+        if state.scaler:
+            scaler.load_state_dict(state.scaler)
+        if len(state.rng) == ctx.world_size:
+            restore_rng_state(state.rng[ctx.rank])
+        else:
+            say(f"note: the run was saved with {len(state.rng)} rank(s) and resumes on {ctx.world_size}: "
+                f"random streams restart from the seed, so the continuation is not bit-exact")
+            _seed_everything(train_cfg.seed * 1000 + ctx.rank + 7919 * start_epoch)
+    else:
+        _seed_everything(train_cfg.seed * 1000 + ctx.rank)
+
+    if ctx.is_main:
+        (run_dir / CONFIG_FILE).write_text(json.dumps(
+            {"model": cfg.to_dict(), "train": train_cfg.to_dict(), "data": run_info or {},
+             "world_size": ctx.world_size}, indent=2) + "\n", encoding="utf-8")
+        _truncate_metrics(run_dir / METRICS_FILE, start_epoch)
+
+    ddp_model = D.wrap_model(model, ctx)
+    sampler = DistributedSampler(RepeatedDataset(train_set, train_cfg.clips_per_sequence), num_replicas=ctx.world_size,
+                                 rank=ctx.rank, shuffle=True, seed=train_cfg.seed, drop_last=False)
+    loader = DataLoader(sampler.dataset, batch_size=train_cfg.batch_size, sampler=sampler, num_workers=train_cfg.workers,
+                        collate_fn=collate_fn, drop_last=len(sampler) > train_cfg.batch_size,
+                        pin_memory=device.type == "cuda")
+    val_loader = None
+    if val_set is not None and ctx.is_main:
+        val_loader = DataLoader(val_set, batch_size=train_cfg.batch_size, shuffle=False, num_workers=train_cfg.workers,
+                                collate_fn=collate_fn)
+    params = [p for p in model.parameters() if p.requires_grad]
+    history: list[dict] = []
+    if start_epoch >= train_cfg.epochs:
+        say(f"{run_dir}: already trained for {start_epoch} epochs (--epochs {train_cfg.epochs}); nothing to do")
+
+    for epoch in range(start_epoch, train_cfg.epochs):
+        t0 = time.perf_counter()
+        sampler.set_epoch(epoch)
+        ddp_model.train()
+        sums = {k: 0.0 for k in LOSS_KEYS}
+        steps = 0
+        lr = optimizer.param_groups[0]["lr"]
+        bar = _progress(loader, f"epoch {epoch + 1}/{train_cfg.epochs}", enabled=progress and ctx.is_main)
+        for batch in bar:
+            batch = {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+            with autocast(device, amp):
+                out = ddp_model(batch["frames"], batch["valid"], batch["intrinsics"])
+            out = {k: v.float() for k, v in out.items()}
+            losses = fhtp_loss(out, batch, cfg)
+            if not torch.isfinite(losses["total"]):
+                raise FloatingPointError(f"training loss became {losses['total'].item()} at epoch {epoch + 1}, step {steps + 1} "
+                                         f"({', '.join(f'{k} {v.item():.3g}' for k, v in losses.items())}); lower --lr")
+            optimizer.zero_grad(set_to_none=True)
+            scaler.scale(losses["total"]).backward()
+            if train_cfg.grad_clip_norm > 0:
+                scaler.unscale_(optimizer)
+                torch.nn.utils.clip_grad_norm_(params, train_cfg.grad_clip_norm)
+            scaler.step(optimizer)
+            scaler.update()
+            steps += 1
+            for k in LOSS_KEYS:
+                sums[k] += float(losses[k].detach())
+            if hasattr(bar, "set_postfix_str"):
+                bar.set_postfix_str(_loss_text({k: v / steps for k, v in sums.items()}), refresh=False)
+        scheduler.step()
+        train_losses = D.all_reduce_mean({k: v / max(steps, 1) for k, v in sums.items()}, ctx)
+
+        line: dict = {"epoch": epoch + 1, "lr": lr, "steps": steps, "train": train_losses}
+        last_epoch = epoch + 1 == train_cfg.epochs
+        if val_loader is not None and ((epoch + 1) % train_cfg.val_every == 0 or last_epoch):
+            report = compute_report(predict(model, val_loader, device, amp), labels)
+            line["val"] = report.summary()
+        epoch_s = time.perf_counter() - t0
+        elapsed += epoch_s
+        line["epoch_s"], line["elapsed_s"] = round(epoch_s, 3), round(elapsed, 3)
+
+        # Collectives on every rank: all RNG states for the resume file, and a check that
+        # DDP kept the replicas bit-identical.
+        D.sync_buffers(model, ctx)
+        rng_states = D.gather_json(capture_rng_state(), ctx)
+        digests = D.gather_json(D.weights_digest(model), ctx)
+        line["world_size"] = ctx.world_size
+        if ctx.enabled:
+            line["weights_sha256"] = digests
+            if len(set(digests)) != 1:
+                raise RuntimeError(f"epoch {epoch + 1}: the {ctx.world_size} ranks hold different weights ({digests})")
+        if "val" in line:
+            improved = not best or selection_score(line["val"]) > selection_score(best)
+            if improved:
+                best = {**line["val"], "epoch": epoch + 1, "elapsed_s": line["elapsed_s"]}
+        else:
+            # Without a validation split, best is the latest model.
+            improved = val_loader is None
+            if improved:
+                best = {"epoch": epoch + 1, "elapsed_s": line["elapsed_s"], "train_total": train_losses["total"]}
+        line["best_epoch"] = best.get("epoch")
+        if ctx.is_main:
+            with open(run_dir / METRICS_FILE, "a", encoding="utf-8") as f:
+                f.write(json.dumps(line) + "\n")
+            meta = {**(extra or {}), "epoch": epoch + 1, "val": line.get("val"), "train": train_losses}
+            save_checkpoint(run_dir / LAST, model, labels, taxonomy, extra=meta)
+            save_train_state(run_dir / LAST_STATE, TrainState(
+                epoch=epoch + 1, optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(),
+                scaler=scaler.state_dict(), rng=rng_states, best=best, elapsed_s=elapsed))
+            if improved:
+                save_checkpoint(run_dir / BEST, model, labels, taxonomy, extra=meta)
+        history.append(line)
+        say(_epoch_text(line, train_cfg.epochs, improved))
+        D.barrier(ctx)
+    return FitResult(run_dir=run_dir, epochs=max(start_epoch, train_cfg.epochs), best=best, elapsed_s=elapsed,
+                     history=history)
+
+
+# ---------------------------------------------------------------------- helpers
+def _read_resume(run_dir: Path) -> tuple[TrainState, dict[str, torch.Tensor]]:
+    from safetensors.torch import load_file
+
+    from fhtp.models.checkpoint import read_checkpoint_metadata
+
+    if not (run_dir / LAST).is_file():
+        raise RunError(f"{run_dir}: no {LAST} to resume from (start without --resume)")
+    meta = read_checkpoint_metadata(run_dir / LAST)
+    state = load_train_state(run_dir / LAST_STATE)
+    saved_epoch = json.loads(meta.get("extra") or "{}").get("epoch")
+    if saved_epoch != state.epoch:
+        raise RunError(f"{run_dir}: {LAST} is from epoch {saved_epoch} but {LAST_STATE} from epoch {state.epoch}")
+    return state, load_file(str(run_dir / LAST))
+
+
+def read_run_config(run_dir: str | Path) -> dict:
+    """The run directory's config.json (model, train and data sections)."""
+    path = Path(run_dir) / CONFIG_FILE
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise RunError(f"{path}: not found; --resume needs a run directory made by fhtp-train") from None
+    except (OSError, json.JSONDecodeError) as e:
+        raise RunError(f"{path}: unreadable ({e})") from None
+
+
+def read_metrics(run_dir: str | Path) -> list[dict]:
+    path = Path(run_dir) / METRICS_FILE
+    if not path.is_file():
+        return []
+    return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+
+
+def _truncate_metrics(path: Path, epochs_done: int) -> None:
+    """Drop lines of epochs after the resumed state (written before an interruption)."""
+    if not path.is_file():
+        return
+    keep = [line for line in path.read_text(encoding="utf-8").splitlines()
+            if line.strip() and json.loads(line).get("epoch", 0) <= epochs_done]
+    path.write_text("".join(line + "\n" for line in keep), encoding="utf-8")
+
+
+def _seed_everything(seed: int) -> None:
+    import random
+
+    import numpy as np
+
+    random.seed(seed)
+    np.random.seed(seed % (2**32))
+    torch.manual_seed(seed)
+
+
+def _progress(loader, desc: str, enabled: bool):
+    if not enabled:
+        return loader
+    from tqdm import tqdm
+
+    # On a terminal the bar redraws in place; in a log file it writes a line every 30 s.
+    tty = sys.stderr.isatty()
+    return tqdm(loader, desc=desc, leave=False, dynamic_ncols=True, mininterval=0.5 if tty else 30.0)
+
+
+def _loss_text(means: dict[str, float]) -> str:
+    short = {"total": "loss", "action": "act", "pose2d": "2d", "depth": "z", "object": "obj", "hand_type": "type"}
+    return " ".join(f"{short[k]} {means[k]:.3f}" for k in LOSS_KEYS)
+
+
+def _epoch_text(line: dict, epochs: int, improved: bool) -> str:
+    text = f"epoch {line['epoch']}/{epochs}  {_loss_text(line['train'])}  lr {line['lr']:.2g}  {line['epoch_s']:.0f} s"
+    val = line.get("val")
+    if val:
+        def pct(x):
+            return "n/a" if x is None else f"{100 * x:.1f}%"
+
+        def mm(x):
+            return "n/a" if x is None else f"{x:.1f} mm"
+
+        text += (f"  | val action {pct(val['action_video_acc'])} (window {pct(val['action_window_acc'])})"
+                 f"  hand type {pct(val['hand_type_acc'])}  object {pct(val['object_acc'])}  MEPE {mm(val['mepe_mm'])}")
+    return text + ("  *best*" if improved else "")

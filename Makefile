@@ -6,7 +6,7 @@ VENV ?= .venv
 TORCH_PIN ?= torch==2.14.1 torchvision==0.29.1
 PIP := $(VENV)/bin/python -m pip
 
-.PHONY: test venv clean
+.PHONY: test venv clean demo
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,5 +20,14 @@ venv: $(VENV)/.installed
 test: venv
 	$(VENV)/bin/python -m pytest -q
 
+# `make demo`: a fresh virtual environment with the runtime only (no torch, no extras), then
+# fhtp-run on the demo model's sample clip: runs/demo/{results.jsonl,summary.json,demo.mp4}.
+DEMO_VENV ?= .venv-demo
+demo:
+	rm -rf $(DEMO_VENV)
+	$(PYTHON) -m venv $(DEMO_VENV)
+	$(DEMO_VENV)/bin/python -m pip install -q .
+	$(DEMO_VENV)/bin/fhtp-run --out runs/demo --video runs/demo/demo.mp4
+
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache
+	rm -rf $(VENV) $(DEMO_VENV) build *.egg-info .pytest_cache

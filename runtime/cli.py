@@ -111,7 +111,9 @@ def main(source, model, out_dir, video_path, show, precision, threads, spinning,
         except BaseException:
             opened.close()
             raise
-    except (IntrinsicsError, OutputError, BundleError, SourceError, EngineError) as e:
+    except IntrinsicsError as e:
+        raise RunError(str(e), exit_code=2) from None
+    except (OutputError, BundleError, SourceError, EngineError) as e:
         raise RunError(str(e)) from None
     code = _stream(run, out_dir, video_path, show, log)
     sys.exit(code)
@@ -188,7 +190,7 @@ def _stream(run, out_dir: Path, video_path: Path | None, show: bool, log) -> int
     if code == EXIT_INTERRUPTED:
         click.echo(f"fhtp-run: interrupted: {frames['processed']} frames processed; {jsonl.path} and "
                    f"{out_dir / SUMMARY_NAME} written", err=True)
-    else:
+    elif code == 0:
         t = summary["throughput"]
         log(f"{frames['processed']} sampled frames ({frames['read']} read, {frames['dropped']} dropped) in "
             f"{t['wall_s']:.2f}s, {t['sampled_fps']:.1f} frames/s; wrote {jsonl.path}, {out_dir / SUMMARY_NAME}"

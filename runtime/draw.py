@@ -59,5 +59,5 @@ def draw_results(image: np.ndarray, frame: FrameResult | None, action: ActionRes
         cv2.putText(image, f"{action.label.name}  {action.label.prob:.0%}", (8, banner_h - 12), FONT, scale * 0.8,
                     TEXT_COLOUR, max(1, int(round(scale * 2))), cv2.LINE_AA)
     if fps is not None:
-        _label(image, f"{fps:.1f} fps", (w - 10_000, h - 6), scale * 0.5)
+        _label(image, f"{fps:.1f} fps", (w, h - 6), scale * 0.5)  # clamped to the right edge
     return image

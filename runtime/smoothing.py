@@ -32,7 +32,7 @@ class ActionSmoother:
         self.smoothed *= 1.0 - self.alpha
         self.smoothed += self.alpha * prob
         best = int(np.argmax(self.smoothed))
-        changed = best != self.label and self.smoothed[best] - self.smoothed[self.label] > self.margin
+        changed = bool(best != self.label and self.smoothed[best] - self.smoothed[self.label] > self.margin)
         if changed:
             self.label = best
         return self.label, float(self.smoothed[self.label]), changed

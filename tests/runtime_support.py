@@ -47,3 +47,29 @@ def write_images(folder: str | Path, frames: int = 10, width: int = 64, height: 
             img = cv2.cvtColor(img, cv2.COLOR_BGR2BGRA)
         cv2.imwrite(str(folder / name.format(i=i)), img)
     return folder
+
+
+_BUNDLES: dict = {}
+
+
+def tiny_bundle(tmp_path_factory, num_hands: int = 1, int8: bool = False, **overrides):
+    """(bundle folder, the eval-mode PyTorch model it was exported from): a random-init
+    tiny FHTP (support.small_config, k=4, K=8), exported once per test session with
+    fhtp.export. Needs torch; the runtime tests that use it skip nothing else."""
+    key = (num_hands, int8, tuple(sorted(overrides.items())))
+    if key not in _BUNDLES:
+        import torch
+
+        from fhtp.export.exporter import export_bundle
+        from fhtp.models.checkpoint import Labels
+        from fhtp.models.network import FHTP
+        from fhtp.models.taxonomy import load_taxonomy
+        from support import small_config
+
+        torch.manual_seed(0)
+        cfg = small_config(num_hands=num_hands, **overrides)
+        model = FHTP(cfg).eval()
+        folder = tmp_path_factory.mktemp("bundle") / f"tiny{num_hands}{'_int8' if int8 else ''}"
+        export_bundle(model, Labels.generic(cfg), load_taxonomy(), folder, int8=int8, log=lambda m: None)
+        _BUNDLES[key] = (folder, model)
+    return _BUNDLES[key]

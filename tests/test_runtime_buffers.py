@@ -2,6 +2,8 @@
 action label, latency percentiles."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -44,6 +46,7 @@ def test_smoother_keeps_its_label_until_another_leads_by_the_margin():
     assert s.update(np.array([0.45, 0.5, 0.05])) == (0, 0.45, False)  # leads by 0.05 only
     label, prob, changed = s.update(np.array([0.3, 0.6, 0.1]))
     assert (label, changed) == (1, True) and prob == pytest.approx(0.6)
+    json.dumps([label, prob, changed])  # plain Python values: they go straight into results.jsonl
 
 
 def test_smoother_averages_updates():

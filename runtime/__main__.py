@@ -1,0 +1,4 @@
+"""`python -m fhtp.runtime` is `fhtp-run`."""
+from .cli import main
+
+main()

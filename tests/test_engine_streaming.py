@@ -1,0 +1,221 @@
+"""Streaming equals offline: the engine's per-frame and per-segment outputs equal running
+the three graphs on the same aligned windows, and the PyTorch model on the same clips.
+A random-init tiny model (k = 4, K = 8) exported once per session."""
+from __future__ import annotations
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+
+from fhtp.runtime import ActionResult, Engine, EngineOptions, FrameResult
+from fhtp.runtime.bundle import graph_file
+from fhtp.runtime.geometry import FrameGeometry, Intrinsics
+from runtime_support import tiny_bundle, write_clip
+
+TOL = dict(rtol=1e-5, atol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    return tiny_bundle(tmp_path_factory)
+
+
+class OfflineGraphs:
+    """The three graphs run directly with onnxruntime, batch by batch, as an offline
+    evaluation would: the reference the engine must match."""
+
+    def __init__(self, folder, precision="fp32"):
+        self.s = {g: ort.InferenceSession(str(folder / graph_file(g, precision)), providers=["CPUExecutionProvider"])
+                  for g in ("encoder", "local", "global")}
+
+    def run(self, graph, **feeds):
+        s = self.s[graph]
+        return dict(zip([o.name for o in s.get_outputs()], s.run(None, feeds)))
+
+    def features(self, frames):
+        return self.run("encoder", image=frames)["feature"]
+
+    def segment(self, features, intrinsics, k):
+        """Local graph on up to k features, padded at the end."""
+        n = len(features)
+        feat = np.zeros((1, k, features.shape[1]), np.float32)
+        feat[0, :n] = features
+        valid = np.zeros((1, k), bool)
+        valid[0, :n] = True
+        return self.run("local", feature=feat, valid=valid, intrinsics=intrinsics[None].astype(np.float32))
+
+    def clip(self, tokens, valid):
+        return self.run("global", token=tokens[None], valid=valid[None])["action_prob"][0]
+
+
+def frames_and_intrinsics(n, engine, seed=0):
+    W, H = engine.input_size
+    rng = np.random.default_rng(seed)
+    frames = rng.integers(0, 256, (n, H, W, 3), dtype=np.uint8)
+    intrinsics = Intrinsics(0.9 * W, 0.9 * W, W / 2 + 1.5, H / 2 - 2.0, W, H).matrix()
+    return frames, intrinsics
+
+
+def stream_all(engine, frames, intrinsics):
+    stream = engine.open_stream(intrinsics)
+    results = []
+    for i, f in enumerate(frames):
+        results += stream.push(f, frame_index=i)
+    return results + stream.finish()
+
+
+def split(results):
+    return ([r for r in results if isinstance(r, FrameResult)], [r for r in results if isinstance(r, ActionResult)])
+
+
+def offline_reference(folder, engine, frames, intrinsics):
+    """Per-frame outputs from the local graph on each aligned segment (last one padded),
+    and per segment the global graph on the clip of the last K/k segments (padding at the
+    end while fewer exist)."""
+    k, K = engine.k, engine.K
+    g = OfflineGraphs(folder)
+    feats = g.features(frames)
+    per_frame, tokens, valid, actions = [], [], [], []
+    for start in range(0, len(frames), k):
+        n = min(k, len(frames) - start)
+        out = g.segment(feats[start:start + n], intrinsics, k)
+        per_frame += [{name: v[0, i] for name, v in out.items()} for i in range(n)]
+        tokens.append(out["token"][0])
+        valid.append(np.arange(k) < n)
+        segs = tokens[-(K // k):]
+        clip_tokens = np.zeros((K, engine.D), np.float32)
+        clip_valid = np.zeros(K, bool)
+        clip_tokens[:len(segs) * k] = np.concatenate(segs)
+        clip_valid[:len(segs) * k] = np.concatenate(valid[-(K // k):])
+        actions.append(g.clip(clip_tokens, clip_valid))
+    return per_frame, actions
+
+
+@pytest.mark.parametrize("n", [19, 8, 3])
+def test_segment_mode_equals_the_graphs_on_aligned_windows(bundle, n):
+    folder, _ = bundle
+    engine = Engine.load(folder)
+    frames, intrinsics = frames_and_intrinsics(n, engine)
+    per_frame, actions = split(stream_all(engine, frames, intrinsics))
+    ref_frames, ref_actions = offline_reference(folder, engine, frames, intrinsics)
+    assert [r.frame_index for r in per_frame] == list(range(n))
+    for got, want in zip(per_frame, ref_frames, strict=True):
+        np.testing.assert_allclose(got.joints2d_input, want["joints2d"], **TOL)
+        np.testing.assert_allclose(np.concatenate([h.joints3d_m for h in got.hands]), want["joints3d"], **TOL)
+        np.testing.assert_allclose(got.object_prob, want["object_prob"], **TOL)
+        np.testing.assert_allclose(got.hand_type_prob, want["hand_type_prob"], **TOL)
+        np.testing.assert_allclose(got.token, want["token"], **TOL)
+    assert len(actions) == len(ref_actions) == -(-n // engine.k)  # one per segment, the last partial
+    for got, want in zip(actions, ref_actions):
+        np.testing.assert_allclose(got.action_prob, want, **TOL)
+
+
+def test_actions_at_a_segment_boundary_use_exactly_the_last_K_sampled_frames(bundle):
+    """Changing a frame changes the actions whose window holds it and no other."""
+    engine = Engine.load(bundle[0])
+    frames, intrinsics = frames_and_intrinsics(24, engine)
+    _, base = split(stream_all(engine, frames, intrinsics))
+    changed = frames.copy()
+    changed[3] = 255 - changed[3]
+    _, other = split(stream_all(engine, changed, intrinsics))
+    for a, b in zip(base, other, strict=True):
+        in_window = a.first_frame_index <= 3 <= a.frame_index
+        assert in_window == (not np.allclose(a.action_prob, b.action_prob, rtol=0, atol=1e-7))
+    assert [(a.first_frame_index, a.frame_index, a.window_frames) for a in base] == [
+        (0, 3, 4), (0, 7, 8), (4, 11, 8), (8, 15, 8), (12, 19, 8), (16, 23, 8)]
+
+
+def test_sliding_mode_gives_each_frame_the_window_of_the_last_k(bundle):
+    folder, _ = bundle
+    engine = Engine.load(folder, EngineOptions(pose_mode="sliding"))
+    k = engine.k
+    frames, intrinsics = frames_and_intrinsics(11, engine)
+    per_frame, actions = split(stream_all(engine, frames, intrinsics))
+    g = OfflineGraphs(folder)
+    feats = g.features(frames)
+    for i, got in enumerate(per_frame):
+        window = feats[max(0, i - k + 1):i + 1]  # padded at the end while the stream is young
+        want = g.segment(window, intrinsics, k)
+        pos = len(window) - 1
+        np.testing.assert_allclose(got.joints2d_input, want["joints2d"][0, pos], **TOL)
+        np.testing.assert_allclose(got.object_prob, want["object_prob"][0, pos], **TOL)
+    # Actions still come from aligned segments: the same as segment mode.
+    _, segment_actions = split(stream_all(Engine.load(folder), frames, intrinsics))
+    for a, b in zip(actions, segment_actions, strict=True):
+        assert (a.first_frame_index, a.frame_index) == (b.first_frame_index, b.frame_index)
+        np.testing.assert_allclose(a.action_prob, b.action_prob, **TOL)
+
+
+def test_micro_batching_changes_nothing_but_the_encoder_calls(bundle):
+    folder, _ = bundle
+    frames, intrinsics = frames_and_intrinsics(10, Engine.load(folder))
+    one = stream_all(Engine.load(folder), frames, intrinsics)
+    batched_engine = Engine.load(folder, EngineOptions(micro_batch=3))
+    stream = batched_engine.open_stream(intrinsics)
+    three = []
+    for i, f in enumerate(frames):
+        three += stream.push(f, frame_index=i)
+    three += stream.finish()
+    assert stream.stats.encoder.count == 4  # 3 + 3 + 3 + 1
+    assert [type(r) for r in one] == [type(r) for r in three]
+    for a, b in zip(one, three):
+        got = a.action_prob if isinstance(a, ActionResult) else a.joints2d_input
+        want = b.action_prob if isinstance(b, ActionResult) else b.joints2d_input
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+
+
+def test_streaming_matches_the_pytorch_model_on_a_whole_clip(bundle):
+    torch = pytest.importorskip("torch")
+    folder, model = bundle
+    engine = Engine.load(folder)
+    frames, intrinsics = frames_and_intrinsics(engine.K, engine, seed=3)
+    per_frame, actions = split(stream_all(engine, frames, intrinsics))
+    with torch.no_grad():
+        out = model(torch.from_numpy(frames)[None], torch.ones(1, engine.K, dtype=torch.bool),
+                    torch.from_numpy(intrinsics)[None])
+    # The export tolerances: rtol 1e-3 / atol 1e-4, argmax exact.
+    np.testing.assert_allclose(np.stack([r.joints2d_input for r in per_frame]), out["joints2d"][0].numpy(),
+                               rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(np.stack([r.object_prob for r in per_frame]),
+                               out["object_logits"][0].softmax(-1).numpy(), rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(actions[-1].action_prob, out["action_logits"][0].softmax(-1).numpy(), rtol=1e-3, atol=1e-4)
+    assert [int(np.argmax(r.hand_type_prob[0])) for r in per_frame] == \
+        out["hand_type_logits"][0, :, 0].argmax(-1).tolist()
+
+
+def test_a_file_run_equals_the_stream_on_the_cropped_resized_frames(bundle, tmp_path):
+    """Through the decoding thread, a 4:3 source: the same results as pushing the
+    centre-cropped, resized RGB frames, with 2D joints mapped back to source pixels and
+    the intrinsics following the crop and resize."""
+    import cv2
+
+    folder, _ = bundle
+    engine = Engine.load(folder)
+    clip = write_clip(tmp_path / "a.avi", frames=13, width=120, height=90)
+    camera = Intrinsics(100.0, 100.0, 60.0, 45.0, 120, 90)
+    with engine.run(str(clip), intrinsics=camera) as run:
+        results = list(run)
+    assert run.status == "complete" and run.summary()["frames"]["sampled"] == 7  # spacing 2
+    geometry = FrameGeometry.plan(120, 90, *engine.input_size)
+    k_input = geometry.intrinsics_to_input(camera).matrix()
+    np.testing.assert_allclose(run.intrinsics_input.matrix(), k_input)
+    cap, frames = cv2.VideoCapture(str(clip)), []
+    while (ok_frame := cap.read())[0]:
+        frames.append(geometry.prepare(ok_frame[1], np.zeros((*engine.input_size[::-1], 3), np.uint8)))
+    expected = stream_all(engine, np.stack(frames[::engine.spacing]), k_input)
+    got_frames, want_frames = split(results)[0], split(expected)[0]
+    assert [r.frame_index for r in got_frames] == list(range(0, 13, 2))
+    for got, want in zip(got_frames, want_frames, strict=True):
+        np.testing.assert_allclose(got.joints2d_input, want.joints2d_input, **TOL)
+        np.testing.assert_allclose(got.hands[0].joints2d_px, geometry.to_source(got.joints2d_input[:21]), **TOL)
+
+
+def test_two_hand_model_reports_left_and_right(tmp_path_factory):
+    folder, _ = tiny_bundle(tmp_path_factory, num_hands=2)
+    engine = Engine.load(folder)
+    frames, intrinsics = frames_and_intrinsics(4, engine)
+    per_frame, _ = split(stream_all(engine, frames, intrinsics))
+    hands = per_frame[0].hands
+    assert [h.hand for h in hands] == ["left", "right"]
+    assert all(h.joints2d_px.shape == (21, 2) and h.joints3d_m.shape == (21, 3) for h in hands)
+    assert all(h.hand_type is not None and len(h.hand_type_top3) == 3 for h in hands)

@@ -1,0 +1,536 @@
+"""The whole benchmark: machine limit, per-graph latency, end to end, PyTorch baselines,
+scaling, then ratios and targets, written as bench.json + bench.md + plots.
+
+    report = run_benchmark(BenchOptions(model=Path("bundle/"), out=Path("bench/")))
+
+Sections that need torch (the PyTorch baselines, scaling, FLOP counting when the
+manifest lacks costs, --preset) are skipped without it, and the report says so.
+"""
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from fhtp.runtime.bundle import BundleError, Manifest, graph_file, load_manifest
+
+from .cost import graph_costs
+from .endtoend import EngineRun, EngineRunError, render_clip, run_engine
+from .graphs import GraphTiming, bench_graphs, ort_settings
+from .machine import describe_machine, usable_cores, wait_for_quiet
+from .peak import measure_peak
+from .report import write_report
+from .timing import TimingPlan
+
+REPORT_VERSION = 1
+LIVE_FPS = 30.0
+INT8_OPS = frozenset({"QLinearConv", "QLinearMatMul", "MatMulInteger", "ConvInteger", "DynamicQuantizeLinear",
+                      "QuantizeLinear", "MatMulIntegerToFloat", "QGemm"})
+
+
+class BenchError(RuntimeError):
+    """Bad input to the benchmark (bundle, preset, options); the message is one line."""
+
+
+@dataclass
+class BenchOptions:
+    """What to benchmark and how.
+
+    model: a bundle folder, or preset: a preset name exported random-init (needs torch).
+    checkpoint: weights for the PyTorch baselines (default: random init of the bundle's config).
+    threads: intra-op threads of the end-to-end, baseline and scaling runs (default
+    min(2, cores)); the per-graph tables are timed at 1, 2 and this.
+    micro_batch: the encoder's second batch size in the per-graph table; engine_micro_batch:
+    the engine's micro-batch in the end-to-end runs. precisions: None = every one the
+    bundle has. max_load / wait_quiet_s: wait (at most wait_quiet_s; default 0 in quick mode,
+    600 s otherwise) for the 1-minute load average to fall to max_load before starting.
+    """
+
+    out: Path
+    model: Path | None = None
+    preset: str | None = None
+    checkpoint: Path | None = None
+    quick: bool = False
+    threads: int | None = None
+    micro_batch: int = 4
+    engine_micro_batch: int = 1
+    precisions: tuple[str, ...] | None = None
+    int8: bool = True
+    spinning: bool = False
+    max_load: float = 0.7
+    wait_quiet_s: float | None = None
+    command: str = "fhtp-bench"
+
+    @property
+    def main_threads(self) -> int:
+        return self.threads or min(2, usable_cores())
+
+    @property
+    def threads_list(self) -> list[int]:
+        return sorted({1, 2, self.main_threads})
+
+
+@dataclass
+class Plans:
+    graphs: TimingPlan
+    reference: TimingPlan
+    window: TimingPlan
+    scaling: TimingPlan
+    clip_seconds: float
+
+    @classmethod
+    def for_mode(cls, quick: bool) -> "Plans":
+        if quick:
+            return cls(TimingPlan(2, 10, 60, 0.15), TimingPlan(1, 5, 30, 0.1), TimingPlan(1, 2, 3, 0.0),
+                       TimingPlan(2, 8, 40, 0.1), 2.0)
+        return cls(TimingPlan(5, 30, 300, 3.0), TimingPlan(3, 20, 200, 2.0), TimingPlan(1, 3, 5, 0.0),
+                   TimingPlan(3, 20, 200, 2.0), 20.0)
+
+
+# ---------------------------------------------------------------------- load tracking
+def _system_busy_s() -> float | None:
+    """CPU seconds all cores spent busy since boot (/proc/stat; steal counts as busy)."""
+    try:
+        with open("/proc/stat", encoding="ascii") as f:
+            fields = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    user, nice, system, idle, iowait, irq, softirq, steal = (fields + [0] * 8)[:8]
+    return (user + nice + system + irq + softirq + steal) / os.sysconf("SC_CLK_TCK")
+
+
+def _own_cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+@dataclass
+class LoadMonitor:
+    """Per section: the load average when it began and the cores other processes kept
+    busy while it ran (system busy time minus this process and its finished children)."""
+
+    sections: list[dict] = field(default_factory=list)
+
+    @contextlib.contextmanager
+    def section(self, name: str, log: Callable[[str], None]):
+        log(f"[{name}]")
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+        busy0, own0, t0 = _system_busy_s(), _own_cpu_s(), time.monotonic()
+        try:
+            yield
+        finally:
+            wall = time.monotonic() - t0
+            busy1 = _system_busy_s()
+            foreign = None
+            if busy0 is not None and busy1 is not None and wall > 0:
+                foreign = max(0.0, ((busy1 - busy0) - (_own_cpu_s() - own0)) / wall)
+            self.sections.append({"section": name, "load_average_1min": round(load, 2), "wall_s": round(wall, 2),
+                                  "foreign_busy_cores": None if foreign is None else round(foreign, 2)})
+
+    def to_dict(self) -> dict:
+        foreign = [s["foreign_busy_cores"] for s in self.sections if s["foreign_busy_cores"] is not None]
+        return {"sections": self.sections, "max_foreign_cores": max(foreign) if foreign else None}
+
+
+# ---------------------------------------------------------------------- helpers
+def _have_torch() -> bool:
+    try:
+        import torch  # noqa: F401
+
+        import fhtp.models.network  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _graph_is_quantized(path: Path) -> bool | None:
+    """Whether a graph holds integer ops (None: the onnx package is not there to look)."""
+    try:
+        import onnx
+    except ImportError:
+        return None
+    proto = onnx.load(str(path), load_external_data=False)
+    return any(node.op_type in INT8_OPS for node in proto.graph.node)
+
+
+def _finite(x) -> float | None:
+    return x if isinstance(x, (int, float)) and math.isfinite(x) else None
+
+
+def _target(name: str, wanted: str, measured: str, met: bool | None, value: float | None = None,
+            note: str = "") -> dict:
+    return {"name": name, "wanted": wanted, "measured": measured, "met": met, "value": _finite(value), "note": note}
+
+
+# ---------------------------------------------------------------------- the run
+class _Bundle:
+    """The bundle under test, exported into a temporary folder for --preset."""
+
+    def __init__(self, options: BenchOptions, log: Callable[[str], None]):
+        self._tmp: tempfile.TemporaryDirectory | None = None
+        self.model = None  # the torch model, when this run made it
+        self.export_s: float | None = None
+        if (options.model is None) == (options.preset is None):
+            raise BenchError("give exactly one of --model BUNDLE or --preset NAME")
+        if options.model is not None:
+            self.folder = Path(options.model)
+            try:
+                self.manifest = load_manifest(self.folder, verify=True)
+            except BundleError as e:
+                raise BenchError(str(e)) from None
+            self.description = f"bundle {self.folder} ({self.manifest.config.get('preset')}, " \
+                               f"{self.manifest.config.get('backbone')})"
+            return
+        if not _have_torch():
+            raise BenchError(f"--preset {options.preset}: exporting a random-init bundle needs torch "
+                             "(pip install 'fhtp[train]'), or pass --model BUNDLE")
+        import torch
+
+        from fhtp.export import ExportError, export_bundle
+        from fhtp.models.checkpoint import Labels
+        from fhtp.models.config import ConfigError, preset_config
+        from fhtp.models.network import FHTP
+        from fhtp.models.taxonomy import load_taxonomy
+
+        try:
+            cfg = preset_config(options.preset)
+        except ConfigError as e:
+            raise BenchError(f"--preset: {e}") from None
+        self._tmp = tempfile.TemporaryDirectory(prefix="fhtp-bench-bundle-")
+        self.folder = Path(self._tmp.name) / f"{options.preset}-random"
+        torch.manual_seed(0)
+        self.model = FHTP(cfg).eval()
+        log(f"exporting a random-init {options.preset} bundle{' (FP32 + INT8)' if options.int8 else ''} "
+            f"into {self.folder} ...")
+        t0 = time.perf_counter()
+        try:
+            export_bundle(self.model, Labels.generic(cfg), load_taxonomy(cfg.taxonomy), self.folder,
+                          int8=options.int8, check_parity=False, log=lambda line: None)
+        except ExportError as e:
+            raise BenchError(f"--preset {options.preset}: export failed: {e}") from None
+        self.export_s = time.perf_counter() - t0
+        self.manifest = load_manifest(self.folder, verify=True)
+        self.description = f"random-init {options.preset} ({cfg.backbone})"
+
+    def close(self) -> None:
+        if self._tmp is not None:
+            self._tmp.cleanup()
+
+
+def run_benchmark(options: BenchOptions, log: Callable[[str], None] = print) -> dict:
+    """Run every section and write the report into options.out; returns the report."""
+    plans = Plans.for_mode(options.quick)
+    wait = options.wait_quiet_s if options.wait_quiet_s is not None else (0.0 if options.quick else 600.0)
+    quiet = wait_for_quiet(options.max_load, wait, log)
+    machine = describe_machine()
+    bundle = _Bundle(options, log)
+    try:
+        return _run(options, plans, machine, quiet, bundle, log)
+    finally:
+        bundle.close()
+
+
+def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle: _Bundle,
+         log: Callable[[str], None]) -> dict:
+    manifest: Manifest = bundle.manifest
+    folder = bundle.folder
+    cfg = manifest.config
+    precisions = list(options.precisions or manifest.precisions)
+    missing = [p for p in precisions if p not in manifest.precisions]
+    if missing:
+        raise BenchError(f"--precision {', '.join(missing)}: the bundle {folder} has only {', '.join(manifest.precisions)}")
+    T = options.main_threads
+    monitor = LoadMonitor()
+    skipped: list[str] = []
+    samples: dict[str, list[float]] = {}
+    torch_ok = _have_torch()
+    if not torch_ok:
+        skipped.append("PyTorch baselines, scaling and FLOP counting (when the manifest has no costs): torch is not installed")
+
+    from fhtp.runtime.graphs import ThreadSettings
+
+    ort = ort_settings(ThreadSettings(T, options.spinning))
+    log(f"fhtp-bench: {bundle.description}, precisions {', '.join(precisions)}, threads {options.threads_list} "
+        f"(main {T}), {'quick' if options.quick else 'full'} run")
+    log(f"ORT settings: {ort}")
+
+    model = bundle.model
+    if torch_ok and model is None:
+        from .reference import reference_model
+
+        from fhtp.models.checkpoint import CheckpointError
+
+        try:
+            model = reference_model(cfg, str(options.checkpoint) if options.checkpoint else None)
+        except CheckpointError as e:
+            raise BenchError(f"--checkpoint: {e}") from None
+
+    # -- machine limit
+    with monitor.section("machine limit", log):
+        limits = measure_peak(options.threads_list, machine["kernel_flags"], options.quick, log=log)
+    skipped += limits["skipped"]
+
+    # -- costs
+    cost = graph_costs(manifest, model if torch_ok else None)
+    if cost.get("skipped"):
+        skipped.append(f"shares of the limit: {cost['skipped']}")
+
+    # -- per graph
+    with monitor.section("per graph", log):
+        timings = bench_graphs(folder, manifest, precisions, options.threads_list,
+                               options.micro_batch, plans.graphs, options.spinning, log=log,
+                               extra_encoder_batches=(options.engine_micro_batch,))
+    quantized = {(g, p): (_graph_is_quantized(folder / graph_file(g, p)) if p != "fp32" else False)
+                 for p in precisions for g in ("encoder", "local", "global")}
+    graphs = [_graph_entry(t, cost, limits["limits"], quantized) for t in timings]
+    for t in timings:
+        if t.threads == T and t.batch == 1:
+            samples[f"{t.graph} {t.precision}"] = t.latency.samples_ms
+
+    # -- end to end
+    with monitor.section("end to end", log), tempfile.TemporaryDirectory(prefix="fhtp-bench-clip-") as tmp:
+        W, H = int(manifest.input["width"]), int(manifest.input["height"])
+        clip = {"width": 2 * W, "height": 2 * H, "fps": LIVE_FPS, "seconds": plans.clip_seconds,
+                "note": "generated (fhtp.benchmarks.endtoend.render_clip), mp4v, 2x the input size: decode, "
+                        "crop and resize are part of every run"}
+        clip_path = render_clip(Path(tmp) / "clip.mp4", clip["width"], clip["height"], LIVE_FPS, plans.clip_seconds)
+        file_runs, live_runs = [], []
+        try:
+            for p in precisions:
+                file_runs.append(run_engine(folder, clip_path, precision=p, threads=T,
+                                            micro_batch=options.engine_micro_batch))
+                _log_run(file_runs[-1], log)
+            for p in precisions:
+                live_runs.append(run_engine(folder, clip_path, precision=p, threads=T,
+                                            micro_batch=options.engine_micro_batch, live=True, fps=LIVE_FPS))
+                _log_run(live_runs[-1], log)
+            fast = precisions[-1]
+            live_runs.append(run_engine(folder, clip_path, precision=fast, threads=T, micro_batch=1,
+                                        pose_mode="sliding", live=True, fps=LIVE_FPS))
+            _log_run(live_runs[-1], log)
+        except EngineRunError as e:
+            raise BenchError(str(e)) from None
+    for r in live_runs:
+        key = f"live {r.precision} {r.pose_mode}"
+        if r.frame_to_pose:
+            samples[f"frame→pose {key}"] = r.frame_to_pose.samples_ms
+        if r.frame_to_action:
+            samples[f"frame→action {key}"] = r.frame_to_action.samples_ms
+    end_to_end = {"clip": clip, "file": [_run_entry(r, timings, T) for r in file_runs],
+                  "live": [_run_entry(r, timings, T) for r in live_runs],
+                  "cold_start": [{"precision": r.precision, **r.cold_start} for r in file_runs],
+                  "torch_imported_by_engine": any(r.torch_imported for r in file_runs + live_runs)}
+
+    # -- PyTorch baselines
+    reference = None
+    if torch_ok:
+        from .reference import bench_reference
+
+        with monitor.section("PyTorch baselines", log):
+            reference = bench_reference(model, T, options.engine_micro_batch, plans.reference, plans.window)
+        log(f"  whole window: {reference.whole_window.median_ms:.1f} ms per update; "
+            f"eager streaming: {reference.streaming_update_ms:.1f} ms per update")
+    baselines = _baselines(reference, timings, file_runs, manifest, T, options.engine_micro_batch,
+                           "checkpoint " + str(options.checkpoint) if options.checkpoint else "random init of the bundle's config")
+
+    # -- scaling
+    if torch_ok:
+        from .scaling import bench_scaling
+
+        with monitor.section("scaling", log):
+            points = bench_scaling(folder, cfg, T, plans.scaling, options.quick, log=log)
+        scaling = {"threads": T, "points": [_scaling_entry(p, timings, manifest, T) for p in points],
+                   "note": "FP32; each point exported from a random-init model of the bundle's config with one "
+                           "field changed (the bundle's own graph at its size and K)"}
+    else:
+        scaling = {"threads": T, "points": [], "skipped": "torch is not installed (each point is an export)"}
+
+    report = {
+        "run": {"tool": "fhtp-bench", "version": REPORT_VERSION, "mode": "quick" if options.quick else "full",
+                "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "command": options.command},
+        "machine": {**machine, "quiet_wait": quiet},
+        "settings": {"threads": options.threads_list, "main_threads": T, "micro_batch": options.micro_batch,
+                     "engine_micro_batch": options.engine_micro_batch, "precisions": precisions,
+                     "spinning": options.spinning, "ort": ort,
+                     "timing": {k: v.__dict__ for k, v in plans.__dict__.items() if isinstance(v, TimingPlan)}},
+        "bundle": {"path": str(options.model) if options.model else None, "preset": options.preset,
+                   "description": bundle.description, "export_s": _finite(bundle.export_s),
+                   "input": f"{manifest.input['width']}x{manifest.input['height']}",
+                   "k": manifest.stream["segment_length"], "K": manifest.stream["clip_length"],
+                   "spacing": manifest.stream["spacing"], "precisions": manifest.precisions,
+                   "quantized_graphs": {f"{g}_{p}": q for (g, p), q in quantized.items() if p != "fp32"}},
+        "load": monitor.to_dict(),
+        "limits": limits,
+        "cost": cost,
+        "graphs": graphs,
+        "end_to_end": end_to_end,
+        "baselines": baselines,
+        "scaling": scaling,
+        "skipped": skipped,
+    }
+    report["targets"] = targets(report, T)
+    write_report(report, samples, options.out)
+    for t in report["targets"]:
+        log(f"  target {t['name']}: {t['measured']} (wanted {t['wanted']}) -> "
+            f"{'met' if t['met'] else 'MISSED' if t['met'] is False else 'n/a'}")
+    log(f"report: {options.out}")
+    return report
+
+
+def _log_run(r: EngineRun, log: Callable[[str], None]) -> None:
+    kind = f"live {r.fps:.0f} fps" if r.live else "file"
+    log(f"  engine {r.precision} {kind} {r.pose_mode}: {r.sampled_fps:.1f} sampled fps, dropped "
+        f"{r.frames['dropped']}/{r.frames['sampled']}, CPU {r.cpu_percent:.0f} % of a core, "
+        f"peak RSS {r.peak_rss_mb:.0f} MB, first result {r.cold_start['first_result']} s")
+
+
+def _timing(timings: list[GraphTiming], graph: str, precision: str, threads: int, batch: int = 1) -> GraphTiming | None:
+    return next((t for t in timings if (t.graph, t.precision, t.threads, t.batch) == (graph, precision, threads, batch)),
+                None)
+
+
+def _graph_entry(t: GraphTiming, cost: dict, limits: dict, quantized: dict) -> dict:
+    d = t.to_dict()
+    c = cost["graphs"].get(t.graph)
+    lim = limits.get(str(t.threads), {})
+    if not c:
+        return d
+    is_int8 = bool(quantized.get((t.graph, t.precision)))
+    key = ("int8_conv" if t.graph == "encoder" else "int8") if is_int8 else "fp32"
+    achieved = c["flops"] * t.batch / (t.latency.median_ms / 1e3) / 1e9
+    d["gflop_per_call"] = round(c["flops"] * t.batch / 1e9, 4)
+    d["achieved_gops"] = round(achieved, 2)
+    if key in lim:
+        d["limit_kernel"] = lim[key]["kernel"]
+        d["limit_gops"] = lim[key]["gops"]
+        d["share_of_limit"] = round(achieved / lim[key]["gops"], 4)
+    if is_int8 and "int8" in lim and key != "int8":
+        d["share_of_best_int8"] = round(achieved / lim["int8"]["gops"], 4)
+        d["best_int8_kernel"] = lim["int8"]["kernel"]
+    return d
+
+
+def _run_entry(r: EngineRun, timings: list[GraphTiming], threads: int) -> dict:
+    d = r.to_dict()
+    if r.live:
+        d.pop("update_ms", None)  # paced by the source, not a cost
+        return d
+    enc = _timing(timings, "encoder", r.precision, threads, r.micro_batch)
+    if enc is not None:
+        bound = 1e3 * r.micro_batch / enc.latency.median_ms
+        d["encoder_bound_fps"] = round(bound, 2)
+        d["bound_share"] = round(r.sampled_fps / bound, 4)
+    return d
+
+
+def _graphs_update_ms(timings: list[GraphTiming], precision: str, threads: int, k: int, micro_batch: int) -> float | None:
+    enc = _timing(timings, "encoder", precision, threads, micro_batch)
+    loc = _timing(timings, "local", precision, threads)
+    glo = _timing(timings, "global", precision, threads)
+    if not (enc and loc and glo):
+        return None
+    return k / micro_batch * enc.latency.median_ms + loc.latency.median_ms + glo.latency.median_ms
+
+
+def _baselines(reference, timings, file_runs: list[EngineRun], manifest: Manifest, T: int, micro_batch: int,
+               weights: str) -> dict:
+    k = int(manifest.stream["segment_length"])
+    rows = []
+    whole = reference.whole_window.median_ms if reference else None
+    if reference:
+        rows.append({"pipeline": "PyTorch eager, whole window per update (K frames + both transformers)",
+                     "update_ms": whole})
+        rows.append({"pipeline": "PyTorch eager, streaming with the engine's caching", "update_ms": reference.streaming_update_ms})
+    for p in manifest.precisions:
+        ms = _graphs_update_ms(timings, p, T, k, micro_batch)
+        if ms is not None:
+            rows.append({"pipeline": f"ORT graphs {p.upper()} (k encoder calls + local + global, medians)", "update_ms": ms})
+    for r in file_runs:
+        if r.update_ms is not None:
+            rows.append({"pipeline": f"engine end to end {r.precision.upper()} (file run: wall ÷ updates, decode included)",
+                         "update_ms": r.update_ms})
+    for row in rows:
+        row["update_ms"] = round(row["update_ms"], 3)
+        if whole:
+            row["speedup_vs_whole_window"] = round(whole / row["update_ms"], 2)
+    out = {"threads": T, "k": k, "K": int(manifest.stream["clip_length"]), "ratios": rows}
+    if reference:
+        out["pytorch"] = {**reference.to_dict(), "weights": weights}
+        fp32 = _graphs_update_ms(timings, "fp32", T, k, micro_batch)
+        out["gains"] = {
+            "streaming_design (whole window ÷ eager streaming)": round(whole / reference.streaming_update_ms, 2),
+            "onnxruntime_fp32 (eager streaming ÷ ORT FP32 graphs)":
+                round(reference.streaming_update_ms / fp32, 2) if fp32 else None,
+        }
+        int8 = _graphs_update_ms(timings, "int8", T, k, micro_batch)
+        if int8 and fp32:
+            out["gains"]["int8 (ORT FP32 ÷ ORT INT8 graphs)"] = round(fp32 / int8, 2)
+    else:
+        out["skipped"] = "torch is not installed: the PyTorch reference cannot run"
+    return out
+
+
+def _scaling_entry(p, timings, manifest: Manifest, T: int) -> dict:
+    d = p.to_dict()
+    if p.axis == "clip_length":
+        k = int(manifest.stream["segment_length"])
+        enc = _timing(timings, "encoder", "fp32", T)
+        loc = _timing(timings, "local", "fp32", T)
+        if enc and loc:
+            d["update_ms"] = round(k * enc.latency.median_ms + loc.latency.median_ms + p.latency.median_ms, 3)
+    return d
+
+
+def targets(report: dict, T: int) -> list[dict]:
+    """The issue's targets, each with what was measured and whether it was met."""
+    out = []
+    by = {(g["graph"], g["precision"], g["threads"], g["batch"]): g for g in report["graphs"]}
+    for precision, key, wanted in (("fp32", "fp32", 0.85), ("int8", "int8_conv", 0.60)):
+        g = by.get(("encoder", precision, T, 1))
+        if g is None:
+            continue
+        share = g.get("share_of_limit")
+        extra = ""
+        if g.get("share_of_best_int8") is not None:
+            extra = f"; {100 * g['share_of_best_int8']:.0f} % of the best INT8 kernel ({g['best_int8_kernel']})"
+        out.append(_target(f"encoder {precision.upper()} share of the measured limit ({T} threads)",
+                           f">= {100 * wanted:.0f} %" + (" (stretch 80 %)" if precision == "int8" else ""),
+                           "–" if share is None else
+                           f"{100 * share:.0f} % ({g['achieved_gops']:.0f} of {g['limit_gops']:.0f} G(FL)OP/s, "
+                           f"{g.get('limit_kernel')}){extra}",
+                           None if share is None else share >= wanted, share))
+    for r in report["end_to_end"]["file"]:
+        share = r.get("bound_share")
+        out.append(_target(f"engine {r['precision'].upper()} sampled-frame throughput vs the encoder-only bound",
+                           ">= 90 %", "–" if share is None else
+                           f"{100 * share:.0f} % ({r['sampled_fps']:.1f} of {r['encoder_bound_fps']:.1f} fps)",
+                           None if share is None else share >= 0.9, share))
+    for row in report["baselines"]["ratios"]:
+        if row["pipeline"].startswith("engine end to end") and row.get("speedup_vs_whole_window") is not None:
+            s = row["speedup_vs_whole_window"]
+            out.append(_target(f"cost per action update vs the whole-window PyTorch reference "
+                               f"({row['pipeline'].split('(')[0].strip()})", ">= 25x lower",
+                               f"{s:.1f}x lower ({row['update_ms']:.0f} ms vs "
+                               f"{report['baselines']['ratios'][0]['update_ms']:.0f} ms)", s >= 25, s))
+    for r in report["end_to_end"]["file"]:
+        limit = 250 if r["precision"] == "fp32" else 150
+        out.append(_target(f"peak RSS {r['precision'].upper()} (engine process)", f"<= {limit} MB",
+                           f"{r['peak_rss_mb']:.0f} MB", r["peak_rss_mb"] <= limit, r["peak_rss_mb"]))
+    for c in report["end_to_end"]["cold_start"]:
+        v = c.get("first_result")
+        out.append(_target(f"first result after process start ({c['precision'].upper()})", "<= 1.5 s",
+                           "–" if v is None else f"{v:.2f} s (imports {c['interpreter_and_imports']:.2f} s, "
+                           f"loaded at {c['bundle_loaded']:.2f} s)", None if v is None else v <= 1.5, v))
+    for r in report["end_to_end"]["live"]:
+        if r["precision"] == "int8" and r["pose_mode"] == "segment":
+            load = r["cpu_load_of_machine"]
+            out.append(_target(f"30 fps source at spacing {report['bundle']['spacing']}, INT8: CPU load", "< 40 %",
+                               f"{100 * load:.0f} % of the machine, dropped {r['frames']['dropped']} frames",
+                               load < 0.4, load))
+    return out

@@ -18,6 +18,9 @@ BUNDLE_FORMAT = "fhtp-bundle"
 BUNDLE_FORMAT_VERSION = 1
 MANIFEST_NAME = "manifest.json"
 METADATA_KEY = "fhtp_manifest"  # the manifest (minus hashes) as JSON in each graph's metadata_props
+# The initializer of local.onnx that holds the hand-type text table (T, E), read by a Gather
+# on the argmax hand type (text-prior models only).
+TEXT_TABLE_INITIALIZER = "hand_type_text_table"
 
 
 @dataclass(frozen=True)

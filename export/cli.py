@@ -1,0 +1,124 @@
+"""fhtp-export: a checkpoint (or a random-init preset) -> a bundle; --verify re-checks one.
+
+    fhtp-export CHECKPOINT --out BUNDLE_DIR [--force] [--int8 [--calib DIR|synth]]
+    fhtp-export --preset NAME --random-init --out BUNDLE_DIR [--set key=value ...]
+    fhtp-export --verify BUNDLE_DIR [--checkpoint CHECKPOINT]
+
+Bad input is one line on stderr and a non-zero exit; nothing half-written is left
+looking like a bundle.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from .errors import ExportError
+from .graphs import DEFAULT_EXPORTER, EXPORTERS
+
+
+def _user_errors() -> tuple[type[Exception], ...]:
+    from fhtp.models.checkpoint import CheckpointError
+    from fhtp.models.config import ConfigError
+    from fhtp.models.taxonomy import TaxonomyError
+    from fhtp.runtime.bundle import BundleError
+
+    return (ExportError, CheckpointError, ConfigError, TaxonomyError, BundleError)
+
+
+def _log(message: str) -> None:
+    click.echo(message)
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("checkpoint", required=False, type=click.Path(path_type=Path, dir_okay=True))
+@click.option("--out", type=click.Path(path_type=Path), help="Bundle folder to write (must not exist unless --force).")
+@click.option("--force", is_flag=True, help="Replace an existing bundle at --out.")
+@click.option("--int8", is_flag=True, help="Also write INT8 graphs (static QDQ encoder; best-measured transformers).")
+@click.option("--calib", metavar="DIR|synth", default=None,
+              help="Calibration frames for --int8: an image folder, or 'synth' for generated frames (default).")
+@click.option("--preset", metavar="NAME", help="With --random-init: the preset to build (paper-fpha, paper-h2o, tiny).")
+@click.option("--random-init", is_flag=True, help="Export an untrained model of --preset (benchmarks; generic labels).")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="With --random-init: config overrides.")
+@click.option("--seed", type=int, default=0, show_default=True, help="With --random-init: the weight seed.")
+@click.option("--verify", "verify_bundle_dir", type=click.Path(path_type=Path), metavar="BUNDLE",
+              help="Re-check a bundle's hashes and graphs instead of exporting.")
+@click.option("--checkpoint", "verify_checkpoint", type=click.Path(path_type=Path), metavar="CHECKPOINT",
+              help="With --verify: also re-measure parity against this checkpoint.")
+@click.option("--exporter", type=click.Choice(EXPORTERS), default=DEFAULT_EXPORTER, show_default=True,
+              help="torch.onnx exporter.")
+@click.option("--no-parity", is_flag=True, help="Skip the parity check (benchmark bundles only; the manifest says so).")
+def main(checkpoint, out, force, int8, calib, preset, random_init, overrides, seed, verify_bundle_dir,
+         verify_checkpoint, exporter, no_parity) -> None:
+    """Export an FHTP checkpoint to a bundle of three ONNX graphs with a verified manifest."""
+    try:
+        if verify_bundle_dir is not None:
+            if checkpoint is not None or out is not None or int8 or preset or random_init:
+                raise click.UsageError("--verify takes a bundle and optionally --checkpoint; nothing else")
+            from .verify import verify_bundle
+
+            verify_bundle(verify_bundle_dir, verify_checkpoint, log=_log)
+            click.echo(f"OK: {verify_bundle_dir} verified")
+            return
+        _export(checkpoint, out, force, int8, calib, preset, random_init, overrides, seed, exporter, no_parity,
+                verify_checkpoint)
+    except _user_errors() as e:
+        raise click.ClickException(str(e)) from None
+    except KeyboardInterrupt:
+        click.echo("fhtp-export: interrupted; no bundle written", err=True)
+        sys.exit(130)
+
+
+def _export(checkpoint, out, force, int8, calib, preset, random_init, overrides, seed, exporter, no_parity,
+            verify_checkpoint) -> None:
+    if verify_checkpoint is not None:
+        raise click.UsageError("--checkpoint goes with --verify; to export a checkpoint pass it as the argument")
+    if out is None:
+        raise click.UsageError("--out BUNDLE_DIR is required")
+    if calib is not None and not int8:
+        raise click.UsageError("--calib is for --int8")
+    if (checkpoint is None) == (not random_init):
+        raise click.UsageError("pass a CHECKPOINT, or --preset NAME --random-init (not both)")
+    if random_init and not preset:
+        raise click.UsageError("--random-init needs --preset NAME")
+    if (overrides or seed) and not random_init:
+        raise click.UsageError("--set and --seed apply to --random-init; a checkpoint carries its own config")
+    if preset and not random_init:
+        raise click.UsageError("--preset needs --random-init (a checkpoint carries its own config)")
+    # Refuse an existing destination before loading anything heavy.
+    from .exporter import check_destination, export_bundle
+
+    check_destination(Path(out), force)
+    if random_init:
+        model, labels, taxonomy, extra = _random_model(preset, overrides, seed)
+    else:
+        from fhtp.models.checkpoint import load_checkpoint
+
+        ckpt = load_checkpoint(checkpoint)
+        model, labels, taxonomy, extra = ckpt.model, ckpt.labels, ckpt.taxonomy, ckpt.extra
+    export_bundle(model, labels, taxonomy, out, int8=int8, calibration=calib, force=force,
+                  check_parity=not no_parity, extra=extra, log=_log, exporter=exporter)
+    click.echo("next:")
+    click.echo(f"  fhtp-run VIDEO --model {out}           # stream a video file or webcam through the bundle")
+    click.echo(f"  fhtp-bench --model {out} --out bench   # latency, throughput and memory on this machine")
+    click.echo(f"  fhtp-export --verify {out}             # re-check the bundle later")
+
+
+def _random_model(preset: str, overrides: tuple[str, ...], seed: int):
+    import torch
+
+    from fhtp.models.checkpoint import Labels
+    from fhtp.models.config import preset_config
+    from fhtp.models.network import FHTP
+    from fhtp.models.taxonomy import load_taxonomy
+
+    cfg = preset_config(preset).with_overrides(overrides) if overrides else preset_config(preset)
+    taxonomy = load_taxonomy(cfg.taxonomy)
+    torch.manual_seed(seed)
+    model = FHTP(cfg)
+    return model, Labels.generic(cfg, taxonomy), taxonomy, {"random_init": True, "seed": seed}
+
+
+if __name__ == "__main__":
+    main()

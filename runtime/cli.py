@@ -7,6 +7,7 @@ written; 130 interrupted (Ctrl-C), with the results so far and the summary writt
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -115,8 +116,18 @@ def main(source, model, out_dir, video_path, show, precision, threads, spinning,
         raise RunError(str(e), exit_code=2) from None
     except (OutputError, BundleError, SourceError, EngineError) as e:
         raise RunError(str(e)) from None
-    code = _stream(run, out_dir, video_path, show, log)
+    except KeyboardInterrupt:
+        raise RunError("interrupted before the first frame; nothing written", EXIT_INTERRUPTED) from None
+    previous = signal.signal(signal.SIGTERM, _terminate)  # a service stop ends the run like Ctrl-C
+    try:
+        code = _stream(run, out_dir, video_path, show, log)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     sys.exit(code)
+
+
+def _terminate(signum, frame):
+    raise KeyboardInterrupt
 
 
 def _demo(source: str | None, log) -> tuple[Path, str]:

@@ -155,9 +155,11 @@ class FrameReader:
                 arrived = due if self.realtime else t0
                 if index % self.spacing == 0:
                     self.frames_sampled += 1
-                    slot = self._acquire()
+                    grab_s = time.perf_counter() - t0
+                    slot = self._acquire()  # may wait for the consumer: not decode time
                     if slot is None:
                         break
+                    t0 = time.perf_counter() - grab_s
                     frame = self.source.retrieve()
                     geometry = self._geometry_for(frame)
                     geometry.prepare(frame, slot.image[0], self.color_order)

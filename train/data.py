@@ -1,0 +1,232 @@
+"""The clip-batch contract: `open_dataset` and `collate_clips`.
+
+    ds = open_dataset("fpha" | "h2o" | "synth", root, "train" | "val" | "test" | "trainval", cfg,
+                      training=True, cache_dir=None, seed=0, taxonomy=None, hand_type_labels=None)
+    loader = DataLoader(ds, batch_size=4, shuffle=True, collate_fn=collate_clips, num_workers=2)
+    for epoch in ...: ds.set_epoch(epoch); for batch in loader: ...
+
+`ds[i]` is one clip of K = cfg.clip_length frames taken every cfg.spacing-th frame:
+    frames        uint8 (K, H, W, 3) RGB at the config's input size (H, W)
+    valid         bool (K,)                      padding only at the end
+    intrinsics    float32 (3, 3) at the input size, after any crop/scale augmentation
+    joints2d      float32 (K, J, 2) input pixels (true projection with fx and fy)
+    joints3d      float32 (K, J, 3) camera space, metres
+    joints_valid  bool (K, num_hands)
+    object        int64 (K,)            hand_type int64 (K, num_hands)     action int64 ()
+                  (-1 = unknown / not annotated; padding frames are -1 too)
+    frame_index   int64 (K,) the dataset's frame numbers (-1 for padding)
+    sequence      str, the video id
+J = 21 * num_hands, left hand first; conventions in fhtp.train.sequences.
+training=True: one item per covering window, each drawing a random window of its
+sequence and a random augmentation (seeded by seed, the epoch set with set_epoch, and
+the item index); training=False: the deterministic covering windows of every sequence,
+one item per window, no augmentation.
+
+Data sources: fpha and h2o read the real datasets' layouts (fhtp.train.fpha, .h2o);
+synth reads a tree written by fhtp-synth (its synth_summary.json says which layout and
+gives the label names). Hand-type labels: hand_type_labels is a folder in either format
+(fhtp.train.hand_type_labels); None uses `<root>/hand_types` when it exists, otherwise
+every frame's hand type is -1.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from fhtp.models.checkpoint import Labels
+from fhtp.models.config import FHTPConfig
+from fhtp.models.taxonomy import Taxonomy, load_taxonomy
+
+from . import fpha, h2o
+from .augment import AugmentConfig, augment_frames, augment_intrinsics, sample_augment
+from .cache import FrameSource
+from .clips import clip_positions, covering_starts, random_start
+from .hand_type_labels import read_hand_type_labels
+from .sequences import DataError, GapLog, SequenceRecord
+
+DATA_SOURCES = ("fpha", "h2o", "synth")
+SYNTH_SUMMARY = "synth_summary.json"
+DEFAULT_HAND_TYPES = "hand_types"
+
+
+@dataclass(frozen=True)
+class DatasetInfo:
+    """What a dataset is, read from its metadata files alone (no sequences loaded)."""
+
+    format: str  # fpha | h2o
+    num_hands: int
+    labels: Labels
+    default_intrinsics: dict  # fx, fy, cx, cy, width, height at the native size
+
+
+def _synth_meta(root: Path) -> dict:
+    path = root / SYNTH_SUMMARY
+    if not path.is_file():
+        raise DataError(f"{path}: missing; data=synth needs a tree written by fhtp-synth (use data=fpha or h2o for a real dataset)")
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+        fmt = meta["format"]
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise DataError(f"{path}: not a valid fhtp-synth summary ({e})") from None
+    if fmt not in ("fpha", "h2o"):
+        raise DataError(f"{path}: unknown format {fmt!r}")
+    return meta
+
+
+def _h2o_labels(meta: dict | None) -> h2o.H2OLabels:
+    if meta is None:
+        return h2o.H2OLabels.official()
+    objects = list(meta["objects"])
+    return h2o.H2OLabels(list(meta["actions"]), objects, [objects.index(o) for o in meta["action_objects"]])
+
+
+def describe_dataset(data: str, root: str | Path, taxonomy: Taxonomy | None = None) -> DatasetInfo:
+    """Number of hands, label names and default intrinsics of a dataset, cheaply (to build a config)."""
+    if data not in DATA_SOURCES:
+        raise DataError(f"unknown data source {data!r}; choose one of {', '.join(DATA_SOURCES)}")
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(f"{root}: dataset root folder not found")
+    taxonomy = taxonomy or load_taxonomy()
+    meta = _synth_meta(root) if data == "synth" else None
+    fmt = meta["format"] if meta else data
+    if fmt == "fpha":
+        info = fpha.read_action_info(root)
+        return DatasetInfo("fpha", 1, Labels(info.actions, info.objects, taxonomy.names), dict(fpha.INTRINSICS))
+    lab = _h2o_labels(meta)
+    return DatasetInfo("h2o", 2, Labels(lab.actions, lab.objects, taxonomy.names), dict(h2o.INTRINSICS))
+
+
+class ClipDataset(Dataset):
+    """Clips of SequenceRecords at a config's input size (see the module doc for items)."""
+
+    def __init__(self, records: list[SequenceRecord], info: DatasetInfo, cfg: FHTPConfig, *, training: bool,
+                 cache_dir: str | Path | None = None, seed: int = 0, augment: AugmentConfig | None = None,
+                 eval_stride: int | None = None, gaps: GapLog | None = None):
+        self.records = records
+        self.info = info
+        self.labels = info.labels
+        self.num_hands = info.num_hands
+        self.default_intrinsics = dict(info.default_intrinsics)
+        self.sequences = [r.sequence for r in records]
+        self.cfg = cfg
+        self.training = training
+        self.seed = int(seed)
+        self.epoch = 0
+        self.augment = (augment or AugmentConfig()) if training else None
+        self.source = FrameSource(cfg.input_size, cache_dir)
+        self.gaps = gaps or GapLog()
+        K, sp = cfg.clip_length, cfg.spacing
+        self.windows = [(si, s) for si, r in enumerate(records) for s in covering_starts(r.num_frames, K, sp, eval_stride)]
+
+    def set_epoch(self, epoch: int) -> None:
+        """Training windows and augmentation depend on the epoch: call before each epoch."""
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def warm_cache(self) -> None:
+        """Decode every sequence into the cache now (no-op without a cache_dir)."""
+        for r in self.records:
+            self.source.ensure(r)
+
+    def __getitem__(self, i: int) -> dict:
+        cfg = self.cfg
+        K, sp = cfg.clip_length, cfg.spacing
+        si, start = self.windows[i]
+        rec = self.records[si]
+        rng = np.random.default_rng([self.seed, self.epoch, i]) if self.training else None
+        if rng is not None:
+            start = random_start(rec.num_frames, K, sp, rng)
+        pos, valid = clip_positions(start, rec.num_frames, K, sp)
+        n = int(valid.sum())
+        W, H = cfg.input_size
+        frames = np.zeros((K, H, W, 3), np.uint8)
+        frames[:n] = self.source.frames(rec, pos[:n])
+        img_w, img_h = rec.image_size
+        Kin = np.diag([W / img_w, H / img_h, 1.0]) @ rec.intrinsics
+        if rng is not None:
+            aug = sample_augment(rng, self.augment, W, H)
+            frames = augment_frames(frames, aug, n)
+            Kin = augment_intrinsics(Kin, aug)
+        J = 21 * self.num_hands
+        j3 = np.zeros((K, J, 3), np.float32)
+        jv = np.zeros((K, self.num_hands), bool)
+        ht = np.full((K, self.num_hands), -1, np.int64)
+        obj = np.full(K, -1, np.int64)
+        fid = np.full(K, -1, np.int64)
+        p = pos[:n]
+        j3[:n] = rec.joints3d_m[p]
+        jv[:n] = rec.joints_valid[p]
+        ht[:n] = rec.hand_type[p]
+        obj[:n] = rec.object[p]
+        fid[:n] = rec.frame_ids[p]
+        j2 = project(j3, Kin)
+        mask = np.repeat(jv, 21, axis=1)
+        j2[~mask] = 0.0
+        j3[~mask] = 0.0
+        return {
+            "frames": torch.from_numpy(frames),
+            "valid": torch.from_numpy(valid),
+            "intrinsics": torch.from_numpy(Kin.astype(np.float32)),
+            "joints2d": torch.from_numpy(j2),
+            "joints3d": torch.from_numpy(j3),
+            "joints_valid": torch.from_numpy(jv),
+            "object": torch.from_numpy(obj),
+            "hand_type": torch.from_numpy(ht),
+            "action": torch.tensor(rec.action, dtype=torch.int64),
+            "frame_index": torch.from_numpy(fid),
+            "sequence": rec.sequence,
+        }
+
+
+def project(joints3d_m: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(..., 3) camera metres -> (..., 2) pixels with fx and fy; points at z <= 0 give 0."""
+    z = joints3d_m[..., 2:3]
+    safe = np.where(z > 1e-6, z, 1.0)
+    uv = joints3d_m[..., :2] / safe
+    out = np.stack([uv[..., 0] * K[0, 0] + K[0, 2], uv[..., 1] * K[1, 1] + K[1, 2]], axis=-1)
+    return np.where(z > 1e-6, out, 0.0).astype(np.float32)
+
+
+def open_dataset(data: str, root: str | Path, split: str, cfg: FHTPConfig, *, training: bool,
+                 cache_dir: str | Path | None = None, seed: int = 0, taxonomy: Taxonomy | None = None,
+                 hand_type_labels: str | Path | None = None, augment: AugmentConfig | None = None,
+                 eval_stride: int | None = None) -> ClipDataset:
+    """One split of a dataset as clips for cfg (see the module doc). Errors: DataError."""
+    root = Path(root)
+    taxonomy = taxonomy or load_taxonomy(cfg.taxonomy)
+    info = describe_dataset(data, root, taxonomy)
+    if cfg.num_hands != info.num_hands:
+        raise DataError(f"{root}: the {info.format.upper()} data has {info.num_hands} hand(s) but the config has "
+                        f"num_hands={cfg.num_hands}; set num_hands={info.num_hands}")
+    if hand_type_labels is None and (root / DEFAULT_HAND_TYPES).is_dir():
+        hand_type_labels = root / DEFAULT_HAND_TYPES
+    types = read_hand_type_labels(hand_type_labels, taxonomy) if hand_type_labels is not None else None
+    gaps = GapLog()
+    if info.format == "fpha":
+        _, records = fpha.load_fpha(root, split, types, gaps)
+    else:
+        meta = _synth_meta(root) if data == "synth" else None
+        _, records = h2o.load_h2o(root, split, _h2o_labels(meta), types, gaps)
+    return ClipDataset(records, info, cfg, training=training, cache_dir=cache_dir, seed=seed, augment=augment,
+                       eval_stride=eval_stride, gaps=gaps)
+
+
+def collate_clips(items: list[dict]) -> dict:
+    """Stack a list of clips into a batch: tensors gain a leading B axis, sequence becomes a list."""
+    if not items:
+        raise ValueError("collate_clips needs at least one clip")
+    out = {}
+    for key in items[0]:
+        if key == "sequence":
+            out[key] = [it[key] for it in items]
+        else:
+            out[key] = torch.stack([it[key] for it in items])
+    return out

@@ -1,0 +1,70 @@
+"""fhtp-synth: write a procedural egocentric hand-action benchmark in the FPHA or H2O layout."""
+from __future__ import annotations
+
+import sys
+import time
+
+import click
+
+from .actions import ACTIONS
+from .generate import SynthConfig, SynthError, generate
+
+
+def _size(ctx, param, value):
+    if value is None or value.lower() == "native":
+        return None
+    try:
+        w, h = (int(v) for v in value.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"{value!r}: expected WIDTHxHEIGHT, e.g. 480x270, or 'native'") from None
+    return (w, h)
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--format", "fmt", type=click.Choice(["fpha", "h2o"]), required=True, help="On-disk layout to write.")
+@click.option("--out", type=click.Path(file_okay=False), required=True, help="Output folder (must be empty or absent).")
+@click.option("--subjects", type=int, default=None, help="Number of subjects [default: 6 for fpha, 4 for h2o].")
+@click.option("--test-subjects", type=int, default=None,
+              help="Held-out subjects (the last ones) for the test split [default: a third (fpha) or a quarter (h2o)].")
+@click.option("--seed", type=int, default=0, show_default=True, help="Same seed, same bytes.")
+@click.option("--sequences-per-action", type=int, default=4, show_default=True, help="Sequences per action and subject.")
+@click.option("--frame-size", callback=_size, default=None,
+              help="WIDTHxHEIGHT of the written frames [default: native, 1920x1080 fpha / 1280x720 h2o]; e.g. 480x270 "
+                   "keeps the tree small (loaders scale the intrinsics from the actual image size).")
+@click.option("--actions", default=None, help=f"Comma-separated subset of: {', '.join(a.name for a in ACTIONS)}.")
+@click.option("--duration-scale", type=float, default=1.0, show_default=True, help="Scale sequence durations (<1: shorter).")
+@click.option("--jpeg-quality", type=int, default=90, show_default=True, help="FPHA frames' JPEG quality.")
+@click.option("--workers", type=int, default=1, show_default=True, help="Parallel processes (output does not depend on it).")
+@click.option("--overwrite", is_flag=True, help="Replace a non-empty output folder.")
+@click.option("--quiet", is_flag=True, help="No progress output.")
+def main(fmt, out, subjects, test_subjects, seed, sequences_per_action, frame_size, actions, duration_scale,
+         jpeg_quality, workers, overwrite, quiet):
+    """Generate subjects x actions x sequences with full ground truth (3D joints, actions,
+    objects, per-frame hand types) in the real datasets' layouts, plus hand-type labels
+    in both formats and synth_summary.{json,md}."""
+    cfg = SynthConfig(format=fmt, out=out, subjects=subjects if subjects is not None else (6 if fmt == "fpha" else 4),
+                      test_subjects=test_subjects, sequences_per_action=sequences_per_action, seed=seed,
+                      frame_size=frame_size, actions=tuple(a.strip() for a in actions.split(",") if a.strip()) if actions else None,
+                      duration_scale=duration_scale, jpeg_quality=jpeg_quality, workers=max(1, workers))
+    t0 = time.perf_counter()
+
+    def progress(done, total):
+        if not quiet:
+            click.echo(f"\r{done}/{total} sequences ({time.perf_counter() - t0:.0f} s)", nl=False, err=True)
+
+    try:
+        summary = generate(cfg, overwrite=overwrite, progress=progress)
+    except SynthError as e:
+        raise click.ClickException(str(e)) from None
+    except OSError as e:
+        raise click.ClickException(f"{getattr(e, 'filename', None) or out}: {e.strerror or e}") from None
+    dt = time.perf_counter() - t0
+    if not quiet:
+        click.echo("", err=True)
+        fps = summary["frames"] / dt
+        click.echo(f"wrote {summary['sequences']} sequences, {summary['frames']} frames to {out} in {dt:.1f} s "
+                   f"({fps:.1f} frames/s, {fps / cfg.workers:.1f} per worker)")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

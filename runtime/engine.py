@@ -397,6 +397,7 @@ class Run:
             w, h = self.reader.display_size
             self._display = [np.zeros((h, w, 3), np.uint8) for _ in range(self._display_keep)]
         self._display_index = [-1] * self._display_keep
+        self._pushed = 0
         self.status = "not started"
         self.problem: str | None = None
         self.watch: Stopwatch | None = None
@@ -420,10 +421,9 @@ class Run:
 
     def display(self, frame_index: int) -> np.ndarray | None:
         """The drawing copy (BGR) of a sampled frame whose results were just produced."""
-        if self._display is None:
+        if self._display is None or frame_index not in self._display_index:
             return None
-        i = frame_index // self.engine.spacing % self._display_keep
-        return self._display[i] if self._display_index[i] == frame_index else None
+        return self._display[self._display_index.index(frame_index)]
 
     def __enter__(self) -> "Run":
         return self
@@ -459,10 +459,11 @@ class Run:
             self.reader.stop()
 
     def _push(self, slot: FrameSlot) -> list[Result]:
-        if self._display is not None:
-            i = slot.frame_index // self.engine.spacing % self._display_keep
+        if self._display is not None:  # round robin: a frame's copy outlives its wait for results
+            i = self._pushed % self._display_keep
             np.copyto(self._display[i], slot.display)
             self._display_index[i] = slot.frame_index
+        self._pushed += 1
         try:
             return self.stream.push(slot.image, slot.frame_index, slot.timestamp_s, slot.t_in, slot.geometry)
         finally:

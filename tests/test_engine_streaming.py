@@ -183,31 +183,56 @@ def test_streaming_matches_the_pytorch_model_on_a_whole_clip(bundle):
         out["hand_type_logits"][0, :, 0].argmax(-1).tolist()
 
 
-def test_a_file_run_equals_the_stream_on_the_cropped_resized_frames(bundle, tmp_path):
-    """Through the decoding thread, a 4:3 source: the same results as pushing the
-    centre-cropped, resized RGB frames, with 2D joints mapped back to source pixels and
-    the intrinsics following the crop and resize."""
+def _avi_4x3(folder):
+    """A 4:3 video file, and its decoded BGR frames."""
     import cv2
 
-    folder, _ = bundle
-    engine = Engine.load(folder)
-    clip = write_clip(tmp_path / "a.avi", frames=13, width=120, height=90)
-    camera = Intrinsics(100.0, 100.0, 60.0, 45.0, 120, 90)
-    with engine.run(str(clip), intrinsics=camera) as run:
-        results = list(run)
-    assert run.status == "complete" and run.summary()["frames"]["sampled"] == 7  # spacing 2
-    geometry = FrameGeometry.plan(120, 90, *engine.input_size)
-    k_input = geometry.intrinsics_to_input(camera).matrix()
-    np.testing.assert_allclose(run.intrinsics_input.matrix(), k_input)
+    clip = write_clip(folder / "a.avi", frames=13, width=120, height=90)
     cap, frames = cv2.VideoCapture(str(clip)), []
     while (ok_frame := cap.read())[0]:
-        frames.append(geometry.prepare(ok_frame[1], np.zeros((*engine.input_size[::-1], 3), np.uint8)))
-    expected = stream_all(engine, np.stack(frames[::engine.spacing]), k_input)
-    got_frames, want_frames = split(results)[0], split(expected)[0]
-    assert [r.frame_index for r in got_frames] == list(range(0, 13, 2))
+        frames.append(ok_frame[1])
+    return clip, frames
+
+
+def _generated_sequence(folder):
+    """A sequence rendered by fhtp-synth (FPHA layout: a folder of JPEG frames)."""
+    import cv2
+
+    from fhtp.train.synth.actions import ACTIONS
+    from fhtp.train.synth.generate import SynthConfig, generate
+
+    generate(SynthConfig(out=str(folder / "synth"), subjects=2, sequences_per_action=1, actions=(ACTIONS[0].name,),
+                         frame_size=(160, 120), duration_scale=0.3))
+    color = next((folder / "synth" / "Video_files").glob("Subject_1/*/*/color"))
+    return color, [cv2.imread(str(p)) for p in sorted(color.glob("*.jpeg"))]
+
+
+@pytest.mark.parametrize("make_source", [_avi_4x3, _generated_sequence], ids=["4:3 video", "generated sequence"])
+def test_a_source_run_equals_the_stream_on_the_cropped_resized_frames(bundle, tmp_path, make_source):
+    """Through the decoding thread: the same results as pushing the centre-cropped,
+    resized RGB frames, with 2D joints mapped back to source pixels and the intrinsics
+    following the crop and resize."""
+    folder, _ = bundle
+    engine = Engine.load(folder)
+    source, frames = make_source(tmp_path)
+    h, w = frames[0].shape[:2]
+    camera = Intrinsics(w * 0.8, w * 0.8, w / 2, h / 2, w, h)
+    with engine.run(str(source), intrinsics=camera) as run:
+        results = list(run)
+    n_sampled = len(range(0, len(frames), engine.spacing))
+    assert run.status == "complete" and run.summary()["frames"]["sampled"] == n_sampled
+    geometry = FrameGeometry.plan(w, h, *engine.input_size)
+    k_input = geometry.intrinsics_to_input(camera).matrix()
+    np.testing.assert_allclose(run.intrinsics_input.matrix(), k_input)
+    prepared = [geometry.prepare(f, np.zeros((*engine.input_size[::-1], 3), np.uint8)) for f in frames]
+    expected = stream_all(engine, np.stack(prepared[::engine.spacing]), k_input)
+    (got_frames, got_actions), (want_frames, want_actions) = split(results), split(expected)
+    assert [r.frame_index for r in got_frames] == list(range(0, len(frames), engine.spacing))
     for got, want in zip(got_frames, want_frames, strict=True):
         np.testing.assert_allclose(got.joints2d_input, want.joints2d_input, **TOL)
         np.testing.assert_allclose(got.hands[0].joints2d_px, geometry.to_source(got.joints2d_input[:21]), **TOL)
+    for got, want in zip(got_actions, want_actions, strict=True):
+        np.testing.assert_allclose(got.action_prob, want.action_prob, **TOL)
 
 
 def test_two_hand_model_reports_left_and_right(tmp_path_factory):

@@ -216,3 +216,10 @@ def test_ctrl_c_keeps_results_writes_the_summary_and_exits_130(bundle, tmp_path)
     lines = read_jsonl(results)
     assert summary["status"] == "interrupted" and summary["outputs"]["lines"] == len(lines) >= 4
     assert summary["frames"]["read"] < 300
+
+
+def test_show_without_a_display_continues_with_a_note(bundle, clip, tmp_path, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    r = fhtp_run(clip, "--model", bundle, "--out", tmp_path, "--show")
+    assert r.exit_code == 0 and "--show: no display" in r.stderr

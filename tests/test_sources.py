@@ -175,3 +175,25 @@ def test_truncated_video_yields_what_decodes_then_reports_it(tmp_path):
 def test_unopenable_camera(spec, needle):
     with pytest.raises(SourceError, match=needle):
         open_source(spec)
+
+
+def test_network_stream_over_loopback_http(tmp_path):
+    """A URL opens as a live stream (drops rather than queues); served here on 127.0.0.1."""
+    import functools
+    import http.server
+    import threading
+
+    write_clip(tmp_path / "clip.avi", frames=10)
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(tmp_path))
+    handler.log_message = lambda *a: None
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        src = open_source(f"http://127.0.0.1:{server.server_address[1]}/clip.avi")
+        assert (src.info.kind, src.info.live) == ("stream", True)
+        reader = FrameReader(src, spacing=1, input_size=(64, 36), queue_size=16).start()
+        n = sum(1 for slot in reader if reader.release(slot) is None)
+        assert n + reader.frames_dropped == 10
+    finally:
+        server.shutdown()
+        server.server_close()

@@ -19,7 +19,7 @@ from .draw import draw_results
 from .engine import POSE_MODES, Engine, EngineError, EngineOptions
 from .geometry import IntrinsicsError, load_intrinsics, parse_intrinsics
 from .results import ActionResult
-from .sinks import (RESULTS_NAME, SUMMARY_NAME, JsonlSink, OutputError, VideoSink, WindowSink, check_writable_dir,
+from .sinks import (RESULTS_NAME, SUMMARY_NAME, VIDEO_SUFFIXES, JsonlSink, OutputError, VideoSink, WindowSink, check_writable_dir,
                     check_writable_file, display_available, write_summary)
 from .sources import SourceError, open_source, quiet_opencv
 
@@ -37,9 +37,6 @@ class RunError(click.ClickException):
         super().__init__(message)
         self.exit_code = exit_code
 
-    def show(self, file=None) -> None:
-        click.echo(f"fhtp-run: error: {self.format_message()}", err=True)
-
 
 def _intrinsics(value: str | None):
     if value is None:
@@ -49,7 +46,22 @@ def _intrinsics(value: str | None):
     return load_intrinsics(value)
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+class OneLineErrors(click.Command):
+    """Usage errors as one line too (click's default is a three-line block)."""
+
+    def main(self, *args, **kwargs):
+        kwargs.pop("standalone_mode", None)
+        try:
+            result = super().main(*args, standalone_mode=False, **kwargs)
+        except click.ClickException as e:
+            click.echo(f"fhtp-run: error: {e.format_message()}", err=True)
+            sys.exit(e.exit_code)
+        except click.Abort:  # Ctrl-C at a prompt-free point before main() ran
+            sys.exit(EXIT_INTERRUPTED)
+        sys.exit(result if isinstance(result, int) else 0)
+
+
+@click.command(cls=OneLineErrors, context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("source", required=False)
 @click.option("-m", "--model", "model", type=click.Path(file_okay=False, path_type=Path),
               help="Bundle folder from fhtp-export. Default: the demo model shipped with fhtp.")
@@ -94,6 +106,8 @@ def main(source, model, out_dir, video_path, show, precision, threads, spinning,
             raise click.UsageError("give a SOURCE (a video file, camera index, image folder or glob, or stream URL)")
         check_writable_dir(out_dir)
         if video_path is not None:
+            if video_path.suffix.lower() not in VIDEO_SUFFIXES:
+                raise click.BadParameter(f"{video_path}: use a .mp4 or .avi file name", param_hint="--video")
             check_writable_file(video_path)
         if show and (why := display_available()):
             log(f"--show: {why}; continuing without a window")

@@ -19,6 +19,7 @@ bring their own frames (tests, other programs): push input-size frames, get resu
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +36,7 @@ from .results import (RESULTS_SCHEMA, RESULTS_VERSION, ActionResult, FrameResult
 from .skeleton import JOINT_NAMES, JOINTS_PER_HAND, hand_names
 from .smoothing import ActionSmoother
 from .sources import Source, open_source
-from .stats import LatencyStats, Stopwatch, peak_rss_mb, rss_mb
+from .stats import LatencyStats, Stopwatch, peak_rss_mb, process_age_s, rss_mb
 from .window import SlidingWindow
 
 POSE_MODES = ("segment", "sliding")
@@ -402,7 +403,8 @@ class Run:
         self.problem: str | None = None
         self.watch: Stopwatch | None = None
         self.rss_start_mb = rss_mb()
-        self.first_result_s: float | None = None
+        self.first_result_s: float | None = None  # from Run creation (source open) to the first result
+        self.process_age_at_first_result_s: float | None = None  # from process start (cold start)
         self._created = time.perf_counter()
 
     def header(self) -> dict:
@@ -472,6 +474,7 @@ class Run:
     def _emit(self, results: list[Result]) -> Iterator[Result]:
         if results and self.first_result_s is None:
             self.first_result_s = time.perf_counter() - self._created
+            self.process_age_at_first_result_s = process_age_s()
         yield from results
 
     def summary(self) -> dict:
@@ -489,8 +492,13 @@ class Run:
                 "latency_ms": s.stats.to_dict(),
                 "throughput": {"wall_s": round(wall, 3),
                                "sampled_fps": round(s.frames_processed / wall, 3) if wall > 0 else 0.0,
+                               # of one core (200 = two cores busy), and of all the machine's cores
                                "cpu_percent": round(self.watch.cpu_percent(), 1) if self.watch else 0.0,
-                               "first_result_s": None if self.first_result_s is None else round(self.first_result_s, 4)},
+                               "cpu_percent_of_machine": round(self.watch.cpu_percent() / (os.cpu_count() or 1), 1)
+                               if self.watch else 0.0,
+                               "first_result_s": None if self.first_result_s is None else round(self.first_result_s, 4),
+                               "process_start_to_first_result_s": None if self.process_age_at_first_result_s is None
+                               else round(self.process_age_at_first_result_s, 3)},
                 "memory": {"peak_rss_mb": round(peak_rss_mb(), 1), "rss_start_mb": round(self.rss_start_mb, 1),
                            "rss_end_mb": round(rss_mb(), 1)},
                 "settings": {"spacing": self.engine.spacing, "queue_size": r.queue_size,

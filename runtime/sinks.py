@@ -14,6 +14,7 @@ from .results import Result
 
 RESULTS_NAME = "results.jsonl"
 SUMMARY_NAME = "summary.json"
+VIDEO_SUFFIXES = (".mp4", ".avi")  # mp4v and MJPG: both in every OpenCV build
 
 
 class OutputError(OSError):

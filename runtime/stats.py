@@ -87,3 +87,15 @@ class Stopwatch:
     def cpu_percent(self) -> float:
         wall = self.wall_s()
         return 100.0 * (cpu_seconds() - self.cpu_start) / wall if wall > 0 else 0.0
+
+
+def process_age_s() -> float | None:
+    """Seconds since this process started (Linux /proc), for cold-start figures; None elsewhere."""
+    try:
+        with open("/proc/self/stat") as f:
+            start_ticks = int(f.read().rsplit(")", 1)[1].split()[19])
+        with open("/proc/uptime") as f:
+            uptime_s = float(f.read().split()[0])
+        return uptime_s - start_ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None

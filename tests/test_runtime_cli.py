@@ -223,3 +223,18 @@ def test_show_without_a_display_continues_with_a_note(bundle, clip, tmp_path, mo
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     r = fhtp_run(clip, "--model", bundle, "--out", tmp_path, "--show")
     assert r.exit_code == 0 and "--show: no display" in r.stderr
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--video", "out.mov"], "--video: out.mov: use a .mp4 or .avi file name"),
+    (["--threads", "many"], "'--threads': 'many' is not a valid integer"),
+    (["--pose-mode", "both"], "'--pose-mode'"),
+])
+def test_usage_errors_are_one_line_with_exit_2(bundle, clip, tmp_path, args, needle):
+    r = fhtp_run(clip, "--model", bundle, "--out", tmp_path, *args)
+    assert_one_line_error(r, needle, code=2)
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_model_without_a_source_is_a_usage_error(bundle, tmp_path):
+    assert_one_line_error(fhtp_run("--model", bundle, "--out", tmp_path), "give a SOURCE", code=2)

@@ -24,10 +24,15 @@ def _clean_env() -> dict:
 
 
 def test_runtime_installs_and_runs_in_a_venv_without_torch(tmp_path_factory, tmp_path):
+    """Also proves the demo hook: a bundle and sample clip placed in runtime/demo/ are
+    installed as package data and run by a bare `fhtp-run`."""
     bundle, _ = tiny_bundle(tmp_path_factory)
-    clip = write_clip(tmp_path / "clip.avi", frames=12)
     project = tmp_path / "project"
     shutil.copytree(PROJECT, project, ignore=NOT_SHIPPED)  # a clean checkout's files, not this tree's build state
+    demo = project / "runtime" / "demo"
+    shutil.rmtree(demo / "bundle", ignore_errors=True)
+    shutil.copytree(bundle, demo / "bundle")
+    write_clip(demo / "sample.mp4", frames=12)
     env_dir = tmp_path / "venv"
     venv.create(env_dir, with_pip=True, clear=True)
     python, env = env_dir / "bin" / "python", _clean_env()
@@ -39,9 +44,11 @@ def test_runtime_installs_and_runs_in_a_venv_without_torch(tmp_path_factory, tmp
     assert no_torch.returncode != 0 and "No module named 'torch'" in no_torch.stderr
 
     out = tmp_path / "out"
-    run = subprocess.run([str(env_dir / "bin" / "fhtp-run"), str(clip), "--model", str(bundle), "--out", str(out),
-                          "--video", str(out / "v.mp4")], capture_output=True, text=True, env=env, cwd=tmp_path)
+    shutil.rmtree(project)  # the installed copy must stand on its own
+    run = subprocess.run([str(env_dir / "bin" / "fhtp-run"), "--out", str(out), "--video", str(out / "v.mp4")],
+                         capture_output=True, text=True, env=env, cwd=tmp_path)
     assert run.returncode == 0, run.stderr
+    assert "demo model" in run.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "complete" and summary["frames"]["processed"] == 6
     lines = (out / "results.jsonl").read_text().splitlines()

@@ -141,7 +141,8 @@ class Engine:
         shapes now, not mid-stream, and takes ORT's first-run cost before frame one."""
         W, H = self.input_size
         try:
-            self.encoder.run({"image": np.zeros((1, H, W, 3), np.uint8)}, rows=1)
+            b = self.options.micro_batch
+            self.encoder.run({"image": np.zeros((b, H, W, 3), np.uint8)}, rows=b)
             valid = np.ones((1, self.k), bool)
             self.local.run({"feature": np.zeros((1, self.k, self.C), np.float32), "valid": valid,
                             "intrinsics": np.eye(3, dtype=np.float32)[None]})

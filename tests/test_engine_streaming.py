@@ -10,6 +10,8 @@ import pytest
 from fhtp.runtime import ActionResult, Engine, EngineOptions, FrameResult
 from fhtp.runtime.bundle import graph_file
 from fhtp.runtime.geometry import FrameGeometry, Intrinsics
+from fhtp.runtime.sources import Source, SourceInfo
+from fhtp.runtime.stats import rss_mb
 from runtime_support import tiny_bundle, write_clip
 
 TOL = dict(rtol=1e-5, atol=1e-5)
@@ -244,3 +246,33 @@ def test_two_hand_model_reports_left_and_right(tmp_path_factory):
     assert [h.hand for h in hands] == ["left", "right"]
     assert all(h.joints2d_px.shape == (21, 2) and h.joints3d_m.shape == (21, 3) for h in hands)
     assert all(h.hand_type is not None and len(h.hand_type_top3) == 3 for h in hands)
+
+
+class LoopedSource(Source):
+    """One frame repeated n times: a long file-like stream without a long file."""
+
+    def __init__(self, n, width, height):
+        super().__init__()
+        self.n, self.i = n, 0
+        self.frame = np.random.default_rng(0).integers(0, 256, (height, width, 3), dtype=np.uint8)
+        self.info = SourceInfo("looped", "video", False, width, height, 30.0, n)
+
+    def _grab(self):
+        self.i += 1
+        return self.i <= self.n
+
+    def _retrieve(self):
+        return self.frame
+
+
+def test_memory_stays_flat_over_a_long_stream(bundle):
+    """Bounded buffers: resident memory after 3000 sampled frames is what it was after 300
+    (a coarse guard; the report gives the measured curve)."""
+    engine = Engine.load(bundle[0])
+    rss = {}
+    with engine.run(LoopedSource(6000, 96, 72)) as run:
+        for r in run:
+            if isinstance(r, FrameResult) and r.frame_index in (600, 5998):
+                rss[r.frame_index] = rss_mb()
+    assert run.summary()["frames"]["processed"] == 3000
+    assert rss[5998] - rss[600] < 5.0, rss

@@ -65,12 +65,14 @@ def _writable_dir(path: Path) -> Path:
 @click.option("--precision", "precisions", type=click.Choice(PRECISIONS), multiple=True,
               help="Precision(s) to time (default: every one the bundle has).")
 @click.option("--int8/--no-int8", default=True, show_default=True, help="With --preset: also export INT8 graphs.")
+@click.option("--clip", type=click.Path(path_type=Path, dir_okay=False, exists=True),
+              help="Video for the end-to-end runs, e.g. from fhtp-synth (default: one rendered at twice the input size, 30 fps).")
 @click.option("--spinning", is_flag=True, help="Let ORT threads busy-wait (the engine's default is off).")
 @click.option("--max-load", type=click.FloatRange(min=0), default=0.7, show_default=True,
               help="Wait for the 1-minute load average to fall to this before measuring.")
 @click.option("--wait-quiet", "wait_quiet_s", type=click.FloatRange(min=0), default=None,
               help="Seconds to wait at most for a quiet machine (default 0 with --quick, else 600).")
-def main(model, preset, checkpoint, out, quick, threads, micro_batch, engine_micro_batch, precisions, int8,
+def main(model, preset, checkpoint, out, quick, threads, micro_batch, engine_micro_batch, precisions, int8, clip,
          spinning, max_load, wait_quiet_s):
     """Benchmark a bundle on this CPU: per-graph latency (FP32/INT8, 1 and 2 threads), the
     engine end to end (file and a live 30 fps source), PyTorch baselines, the machine's
@@ -82,7 +84,7 @@ def main(model, preset, checkpoint, out, quick, threads, micro_batch, engine_mic
     out = _writable_dir(out)
     options = BenchOptions(out=out, model=model, preset=preset, checkpoint=checkpoint, quick=quick, threads=threads,
                            micro_batch=micro_batch, engine_micro_batch=engine_micro_batch,
-                           precisions=tuple(precisions) or None, int8=int8, spinning=spinning, max_load=max_load,
+                           precisions=tuple(precisions) or None, int8=int8, clip=clip, spinning=spinning, max_load=max_load,
                            wait_quiet_s=wait_quiet_s, command=_command(click.get_current_context()))
     try:
         run_benchmark(options, log=lambda line: click.echo(line, err=True))

@@ -26,6 +26,17 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     return lines + [""]
 
 
+NOISY_FOREIGN_CORES = 0.3  # other processes keeping this much of a core busy disturb a 2-core run
+
+
+def _noise_line(load: dict) -> str:
+    noisy = [f"{s['section']} ({s['foreign_busy_cores']:.1f} cores)" for s in load.get("sections", [])
+             if (s.get("foreign_busy_cores") or 0) > NOISY_FOREIGN_CORES]
+    if not noisy:
+        return "Other processes stayed below 0.3 busy cores in every section.  "
+    return f"**Disturbed by other processes** (busy cores elsewhere while it ran): {', '.join(noisy)}  "
+
+
 def markdown(report: dict) -> str:
     """The README-ready Markdown: how it was made, then one table per section."""
     m, b, s = report["machine"], report["bundle"], report["settings"]
@@ -35,8 +46,8 @@ def markdown(report: dict) -> str:
            f"Machine: {m['cpu_model']}, {m['cores']} cores{' (VM)' if m.get('hypervisor') else ''}, "
            f"onnxruntime {m['versions'].get('onnxruntime')}, torch {m['versions'].get('torch') or 'absent'}; "
            f"flags: {flags}  ",
-           f"Load average at start: {' / '.join(str(x) for x in m['load_average_at_start'])}; "
-           f"busy cores from other processes during the run: {_f(report['load'].get('max_foreign_cores'), 2)} (max over sections)  ",
+           f"Load average at start: {' / '.join(str(x) for x in m['load_average_at_start'])}  ",
+           _noise_line(report["load"]),
            f"Model: {b['description']}; input {b['input']}, k={b['k']}, K={b['K']}, spacing {b['spacing']}  ",
            f"ORT: {s['ort']}", ""]
 
@@ -55,6 +66,15 @@ def markdown(report: dict) -> str:
                         _f(e["p99_ms"]), _f(e.get("achieved_gops"), 1),
                         f"{_pct(e.get('share_of_limit'))} of {e['limit_kernel']}" if e.get("limit_kernel") else "–"]
                        for e in g])
+
+    prof = report.get("profile", {}).get("graphs", {})
+    if prof:
+        out += [f"**Where the time goes** (ORT profiler, {report['profile']['threads']} threads, batch 1; "
+                "kernel time per call and the top operator types)", ""]
+        out += _table(["graph", "kernel ms", "top operators (share of kernel time)"],
+                      [[name.replace("_", " "), _f(p["kernel_ms_per_call"]),
+                        ", ".join(f"{o['op']} {100 * o['share']:.0f} %" for o in p["ops"][:4])]
+                       for name, p in prof.items()])
 
     e2e = report["end_to_end"]
     runs = e2e.get("file", []) + e2e.get("live", [])

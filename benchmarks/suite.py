@@ -25,6 +25,7 @@ from .endtoend import EngineRun, EngineRunError, render_clip, run_engine
 from .graphs import GraphTiming, bench_graphs, ort_settings
 from .machine import describe_machine, usable_cores, wait_for_quiet
 from .peak import measure_peak
+from .profile import profile_graphs
 from .report import write_report
 from .timing import TimingPlan
 
@@ -48,7 +49,8 @@ class BenchOptions:
     min(2, cores)); the per-graph tables are timed at 1, 2 and this.
     micro_batch: the encoder's second batch size in the per-graph table; engine_micro_batch:
     the engine's micro-batch in the end-to-end runs. precisions: None = every one the
-    bundle has. max_load / wait_quiet_s: wait (at most wait_quiet_s; default 0 in quick mode,
+    bundle has. clip: a video for the end-to-end runs (default: one rendered at twice the
+    input size, 30 fps). max_load / wait_quiet_s: wait (at most wait_quiet_s; default 0 in quick mode,
     600 s otherwise) for the 1-minute load average to fall to max_load before starting.
     """
 
@@ -63,6 +65,7 @@ class BenchOptions:
     precisions: tuple[str, ...] | None = None
     int8: bool = True
     spinning: bool = False
+    clip: Path | None = None
     max_load: float = 0.7
     wait_quiet_s: float | None = None
     command: str = "fhtp-bench"
@@ -83,14 +86,15 @@ class Plans:
     window: TimingPlan
     scaling: TimingPlan
     clip_seconds: float
+    profile_runs: int
 
     @classmethod
     def for_mode(cls, quick: bool) -> "Plans":
         if quick:
             return cls(TimingPlan(2, 10, 60, 0.15), TimingPlan(1, 5, 30, 0.1), TimingPlan(1, 2, 3, 0.0),
-                       TimingPlan(2, 8, 40, 0.1), 2.0)
+                       TimingPlan(2, 8, 40, 0.1), 2.0, 3)
         return cls(TimingPlan(5, 30, 300, 3.0), TimingPlan(3, 20, 200, 2.0), TimingPlan(1, 3, 5, 0.0),
-                   TimingPlan(3, 20, 200, 2.0), 20.0)
+                   TimingPlan(3, 20, 200, 2.0), 20.0, 20)
 
 
 # ---------------------------------------------------------------------- load tracking
@@ -215,6 +219,7 @@ class _Bundle:
         except ExportError as e:
             raise BenchError(f"--preset {options.preset}: export failed: {e}") from None
         self.export_s = time.perf_counter() - t0
+        log(f"exported in {self.export_s:.0f} s")
         self.manifest = load_manifest(self.folder, verify=True)
         self.description = f"random-init {options.preset} ({cfg.backbone})"
 
@@ -292,14 +297,16 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
     for t in timings:
         if t.threads == T and t.batch == 1:
             samples[f"{t.graph} {t.precision}"] = t.latency.samples_ms
+    with monitor.section("profile", log):
+        profile = {"threads": T, "graphs": profile_graphs(folder, manifest, precisions, T, plans.profile_runs)}
+    for name, prof in profile["graphs"].items():
+        top = ", ".join(f"{o['op']} {100 * o['share']:.0f} %" for o in prof["ops"][:3])
+        log(f"  {name:<14} kernel time {prof['kernel_ms_per_call']:.2f} ms/call: {top}")
 
     # -- end to end
     with monitor.section("end to end", log), tempfile.TemporaryDirectory(prefix="fhtp-bench-clip-") as tmp:
-        W, H = int(manifest.input["width"]), int(manifest.input["height"])
-        clip = {"width": 2 * W, "height": 2 * H, "fps": LIVE_FPS, "seconds": plans.clip_seconds,
-                "note": "generated (fhtp.benchmarks.endtoend.render_clip), mp4v, 2x the input size: decode, "
-                        "crop and resize are part of every run"}
-        clip_path = render_clip(Path(tmp) / "clip.mp4", clip["width"], clip["height"], LIVE_FPS, plans.clip_seconds)
+        clip, clip_path = _clip(options.clip, manifest, plans.clip_seconds, Path(tmp))
+        live_fps = LIVE_FPS
         file_runs, live_runs = [], []
         try:
             for p in precisions:
@@ -308,11 +315,11 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
                 _log_run(file_runs[-1], log)
             for p in precisions:
                 live_runs.append(run_engine(folder, clip_path, precision=p, threads=T,
-                                            micro_batch=options.engine_micro_batch, live=True, fps=LIVE_FPS))
+                                            micro_batch=options.engine_micro_batch, live=True, fps=live_fps))
                 _log_run(live_runs[-1], log)
-            fast = precisions[-1]
+            fast = precisions[-1]  # int8 where the bundle has it
             live_runs.append(run_engine(folder, clip_path, precision=fast, threads=T, micro_batch=1,
-                                        pose_mode="sliding", live=True, fps=LIVE_FPS))
+                                        pose_mode="sliding", live=True, fps=live_fps))
             _log_run(live_runs[-1], log)
         except EngineRunError as e:
             raise BenchError(str(e)) from None
@@ -324,7 +331,8 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
             samples[f"frame→action {key}"] = r.frame_to_action.samples_ms
     end_to_end = {"clip": clip, "file": [_run_entry(r, timings, T) for r in file_runs],
                   "live": [_run_entry(r, timings, T) for r in live_runs],
-                  "cold_start": [{"precision": r.precision, **r.cold_start} for r in file_runs],
+                  "cold_start": [{"precision": r.precision, "run": _run_name(r), **r.cold_start}
+                                 for r in file_runs + live_runs],
                   "torch_imported_by_engine": any(r.torch_imported for r in file_runs + live_runs)}
 
     # -- PyTorch baselines
@@ -369,6 +377,7 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
         "limits": limits,
         "cost": cost,
         "graphs": graphs,
+        "profile": profile,
         "end_to_end": end_to_end,
         "baselines": baselines,
         "scaling": scaling,
@@ -381,6 +390,32 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
             f"{'met' if t['met'] else 'MISSED' if t['met'] is False else 'n/a'}")
     log(f"report: {options.out}")
     return report
+
+
+def _clip(given: Path | None, manifest: Manifest, seconds: float, tmp: Path) -> tuple[dict, Path]:
+    """The clip of the end-to-end runs: a given video file, or one rendered at twice the
+    input size (so decode, crop and resize are part of every run)."""
+    if given is not None:
+        import cv2
+
+        cap = cv2.VideoCapture(str(given))
+        ok = cap.isOpened()
+        width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        fps, frames = cap.get(cv2.CAP_PROP_FPS) or LIVE_FPS, int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        cap.release()
+        if not ok or width <= 0 or frames <= 0:
+            raise BenchError(f"--clip {given}: OpenCV cannot read it as a video")
+        return ({"path": str(given), "width": width, "height": height, "fps": fps, "seconds": frames / fps,
+                 "note": "given with --clip"}, given)
+    W, H = int(manifest.input["width"]), int(manifest.input["height"])
+    path = render_clip(tmp / "clip.mp4", 2 * W, 2 * H, LIVE_FPS, seconds)
+    return ({"path": None, "width": 2 * W, "height": 2 * H, "fps": LIVE_FPS, "seconds": seconds,
+             "note": "generated (fhtp.benchmarks.endtoend.render_clip), mp4v, 2x the input size: decode, "
+                     "crop and resize are part of every run"}, path)
+
+
+def _run_name(r: EngineRun) -> str:
+    return f"live {r.fps:.0f} fps, {r.pose_mode}" if r.live else f"file, {r.pose_mode}"
 
 
 def _log_run(r: EngineRun, log: Callable[[str], None]) -> None:
@@ -523,6 +558,8 @@ def targets(report: dict, T: int) -> list[dict]:
         out.append(_target(f"peak RSS {r['precision'].upper()} (engine process)", f"<= {limit} MB",
                            f"{r['peak_rss_mb']:.0f} MB", r["peak_rss_mb"] <= limit, r["peak_rss_mb"]))
     for c in report["end_to_end"]["cold_start"]:
+        if not c["run"].startswith("file"):
+            continue
         v = c.get("first_result")
         out.append(_target(f"first result after process start ({c['precision'].upper()})", "<= 1.5 s",
                            "–" if v is None else f"{v:.2f} s (imports {c['interpreter_and_imports']:.2f} s, "

@@ -1,0 +1,218 @@
+"""fhtp-bench: a quick run on a tiny bundle writes every section of the report with
+positive, finite numbers (times are reported, never asserted), and bad input fails in
+one line. The timing helpers are checked on their own."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+from click.testing import CliRunner
+
+from fhtp.benchmarks.cli import main
+from fhtp.benchmarks.cost import costs_from_manifest
+from fhtp.benchmarks.endtoend import stage_shares
+from fhtp.benchmarks.timing import Latency, TimingPlan, time_calls
+from runtime_support import tiny_bundle
+
+SECTIONS = ("run", "machine", "settings", "bundle", "load", "limits", "cost", "graphs", "profile", "end_to_end", "baselines",
+            "scaling", "targets", "skipped", "files")
+
+
+def positive(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    return tiny_bundle(tmp_path_factory, int8=True)[0]
+
+
+@pytest.fixture(scope="module")
+def quick(bundle, tmp_path_factory):
+    """One quick run of the CLI; its report, shared by the tests that read it."""
+    out = tmp_path_factory.mktemp("bench")
+    result = CliRunner().invoke(main, ["--model", str(bundle), "--out", str(out), "--quick", "--wait-quiet", "0"])
+    assert result.exit_code == 0, result.output
+    return out, json.loads((out / "bench.json").read_text())
+
+
+# ---------------------------------------------------------------------- the quick run
+def test_quick_report_has_every_section(quick):
+    _, report = quick
+    assert set(SECTIONS) <= set(report)
+    assert report["run"]["mode"] == "quick"
+
+
+def test_machine_section_names_cpu_cores_flags_ort_and_load(quick):
+    m = quick[1]["machine"]
+    assert m["cpu_model"] and m["cores"] >= 1 and m["versions"]["onnxruntime"]
+    assert "avx512_vnni" in m["kernel_flags"] and "amx_int8" in m["kernel_flags"]
+    assert len(m["load_average_at_start"]) == 3
+
+
+def test_limits_give_fp32_and_int8_throughput_with_a_path_per_thread_count(quick):
+    limits = quick[1]["limits"]["limits"]
+    for threads in ("1", "2"):
+        for key in ("fp32", "int8", "int8_conv"):
+            assert positive(limits[threads][key]["gops"]) and limits[threads][key]["path"]
+
+
+def test_every_graph_precision_and_thread_count_is_timed_with_ordered_percentiles(quick):
+    graphs = quick[1]["graphs"]
+    seen = {(g["graph"], g["precision"], g["threads"], g["batch"]) for g in graphs}
+    for precision in ("fp32", "int8"):
+        for threads in (1, 2):
+            assert {("encoder", precision, threads, 1), ("encoder", precision, threads, 4),
+                    ("local", precision, threads, 1), ("global", precision, threads, 1)} <= seen
+    for g in graphs:
+        assert positive(g["median_ms"]) and g["median_ms"] <= g["p95_ms"] <= g["p99_ms"]
+        assert g["ort"]["intra_op_threads"] == g["threads"] and g["ort"]["spinning"] is False
+        assert positive(g["share_of_limit"]) and positive(g["achieved_gops"])
+
+
+def test_profile_splits_each_graphs_kernel_time_by_operator_type(quick):
+    profile = quick[1]["profile"]["graphs"]
+    assert set(profile) == {f"{g}_{p}" for g in ("encoder", "local", "global") for p in ("fp32", "int8")}
+    for prof in profile.values():
+        assert positive(prof["kernel_ms_per_call"]) and prof["ops"]
+        assert 0 < sum(o["share"] for o in prof["ops"]) <= 1 + 1e-6
+
+
+def test_costs_come_from_the_manifest_for_each_graph(quick):
+    cost = quick[1]["cost"]
+    assert cost["source"].startswith("manifest")
+    assert all(positive(cost["graphs"][g]["flops"]) for g in ("encoder", "local", "global"))
+
+
+def test_file_runs_drop_nothing_and_report_throughput_memory_and_cold_start(quick):
+    e2e = quick[1]["end_to_end"]
+    assert {r["precision"] for r in e2e["file"]} == {"fp32", "int8"}
+    for r in e2e["file"]:
+        assert r["frames"]["dropped"] == 0 and r["frames"]["processed"] == r["frames"]["sampled"] > 0
+        assert positive(r["sampled_fps"]) and positive(r["encoder_bound_fps"]) and positive(r["update_ms"])
+        assert positive(r["peak_rss_mb"]) and positive(r["cpu_percent_of_one_core"])
+        assert positive(r["frame_to_pose"]["median_ms"]) and positive(r["frame_to_action"]["median_ms"])
+        assert positive(r["stage_shares"]["encoder"])
+        c = r["cold_start_s"]
+        assert 0 < c["interpreter_and_imports"] <= c["bundle_loaded"] <= c["first_result"]
+    assert e2e["torch_imported_by_engine"] is False
+
+
+def test_live_runs_at_30_fps_count_drops_and_cpu_load_in_both_pose_modes(quick):
+    live = quick[1]["end_to_end"]["live"]
+    assert {(r["precision"], r["pose_mode"]) for r in live} >= {("fp32", "segment"), ("int8", "segment"),
+                                                                ("int8", "sliding")}
+    for r in live:
+        assert r["live"] and r["fps"] == 30
+        assert r["frames"]["dropped"] >= 0 and positive(r["cpu_load_of_machine"])
+
+
+def test_baselines_give_per_update_cost_ratios_against_the_whole_window_reference(quick):
+    base = quick[1]["baselines"]
+    pipelines = [row["pipeline"] for row in base["ratios"]]
+    assert pipelines[0].startswith("PyTorch eager, whole window")
+    assert any(p.startswith("PyTorch eager, streaming") for p in pipelines)
+    assert sum(p.startswith("engine end to end") for p in pipelines) == 2
+    assert all(positive(row["update_ms"]) and positive(row["speedup_vs_whole_window"]) for row in base["ratios"])
+    assert all(positive(v) for v in base["gains"].values())
+
+
+def test_scaling_covers_input_size_and_clip_length(quick):
+    points = quick[1]["scaling"]["points"]
+    for axis in ("input_size", "clip_length"):
+        mine = [p for p in points if p["axis"] == axis]
+        assert len(mine) >= 2 and all(positive(p["median_ms"]) for p in mine)
+
+
+def test_targets_state_wanted_and_measured_values(quick):
+    targets = quick[1]["targets"]
+    names = " ".join(t["name"] for t in targets)
+    for word in ("encoder FP32", "encoder INT8", "throughput", "cost per action update", "peak RSS", "first result",
+                 "30 fps"):
+        assert word in names
+    assert all(t["met"] in (True, False) and t["wanted"] and t["measured"] for t in targets)
+
+
+def test_markdown_and_plots_are_written(quick):
+    out, report = quick
+    md = (out / "bench.md").read_text()
+    for heading in ("Machine limit", "Per graph", "End to end", "Cost per action update", "Scaling", "Targets"):
+        assert heading in md
+    for key in ("distribution_png", "scaling_png"):
+        with open(report["files"][key], "rb") as f:
+            assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+# ---------------------------------------------------------------------- without torch
+def test_without_torch_the_report_says_what_is_skipped(bundle, tmp_path):
+    out = tmp_path / "bench"
+    code = ("import sys; sys.modules['torch'] = None\n"  # every `import torch` now raises ImportError
+            "from fhtp.benchmarks.cli import main\n"
+            f"main(['--model', {str(bundle)!r}, '--out', {str(out)!r}, '--quick', '--precision', 'fp32'])")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads((out / "bench.json").read_text())
+    assert any("torch is not installed" in s for s in report["skipped"])
+    assert report["baselines"]["skipped"] and report["scaling"]["skipped"]
+    assert report["graphs"] and report["end_to_end"]["file"]
+
+
+# ---------------------------------------------------------------------- bad input
+def test_a_missing_bundle_is_one_line_naming_it(tmp_path):
+    result = CliRunner().invoke(main, ["--model", str(tmp_path / "nope"), "--out", str(tmp_path / "o"), "--quick"])
+    assert result.exit_code != 0 and "nope" in result.output and "Traceback" not in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+def test_model_and_preset_are_exclusive(tmp_path, bundle):
+    result = CliRunner().invoke(main, ["--model", str(bundle), "--preset", "tiny", "--out", str(tmp_path)])
+    assert result.exit_code == 2 and "exactly one of --model" in result.output
+
+
+def test_an_unknown_preset_is_refused(tmp_path):
+    result = CliRunner().invoke(main, ["--preset", "huge", "--out", str(tmp_path), "--quick"])
+    assert result.exit_code != 0 and "huge" in result.output and "Traceback" not in result.output
+
+
+def test_an_unwritable_out_folder_is_refused_before_measuring(tmp_path, bundle):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    result = CliRunner().invoke(main, ["--model", str(bundle), "--out", str(blocker / "sub"), "--quick"])
+    assert result.exit_code == 2 and "--out" in result.output
+
+
+def test_a_precision_the_bundle_lacks_is_refused(tmp_path, tmp_path_factory):
+    fp32_only = tiny_bundle(tmp_path_factory)[0]
+    result = CliRunner().invoke(main, ["--model", str(fp32_only), "--out", str(tmp_path), "--quick",
+                                       "--precision", "int8"])
+    assert result.exit_code != 0 and "int8" in result.output and "Traceback" not in result.output
+
+
+# ---------------------------------------------------------------------- helpers
+def test_latency_percentiles_are_exact_over_the_samples():
+    lat = Latency.from_samples(list(range(1, 101)))
+    assert (lat.n, lat.median_ms, lat.min_ms, lat.max_ms) == (100, 50.5, 1, 100)
+    assert lat.p95_ms == pytest.approx(95.05) and lat.p99_ms == pytest.approx(99.01)
+
+
+def test_time_calls_warms_up_then_keeps_at_least_min_runs():
+    calls = []
+    lat = time_calls(lambda: calls.append(1), TimingPlan(warmup=3, min_runs=7, max_runs=7, min_time_s=10.0))
+    assert len(calls) == 10 and lat.n == 7
+
+
+def test_stage_shares_split_wall_time_and_keep_decode_apart():
+    latency = {"encoder": {"count": 10, "mean_ms": 50.0}, "local": {"count": 1, "mean_ms": 100.0},
+               "global": {"count": 1, "mean_ms": 100.0}, "decode": {"count": 10, "mean_ms": 20.0}}
+    shares = stage_shares(latency, 1.0)
+    assert shares["encoder"] == pytest.approx(0.5) and shares["other"] == pytest.approx(0.3)
+    assert shares["decode_thread"] == pytest.approx(0.2)
+
+
+def test_manifest_costs_accept_flops_or_macs_and_need_all_three_graphs():
+    cost = {"encoder": {"flops": 10}, "local": {"macs": 3}, "global": {"flops": 4, "params": 2}}
+    assert costs_from_manifest(cost)["local"]["flops"] == 6
+    assert costs_from_manifest({"encoder": {"flops": 10}}) is None

@@ -61,7 +61,9 @@ class OneLineErrors(click.Command):
         sys.exit(result if isinstance(result, int) else 0)
 
 
-@click.command(cls=OneLineErrors, context_settings={"help_option_names": ["-h", "--help"]})
+@click.command(cls=OneLineErrors, context_settings={"help_option_names": ["-h", "--help"]},
+               epilog="Exit codes: 0 done; 1 error (one line on stderr); 2 bad usage; 3 the source ended early "
+                      "(truncated), results kept; 130 interrupted, results and summary kept.")
 @click.argument("source", required=False)
 @click.option("-m", "--model", "model", type=click.Path(file_okay=False, path_type=Path),
               help="Bundle folder from fhtp-export. Default: the demo model shipped with fhtp.")

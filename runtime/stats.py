@@ -46,7 +46,7 @@ class LatencyStats:
     def summary(self) -> dict:
         if self.count == 0:
             return {"count": 0}
-        return {"count": self.count, "mean_ms": round(self.total_ms / self.count, 4),
+        return {"count": self.count, "total_ms": round(self.total_ms, 3), "mean_ms": round(self.total_ms / self.count, 4),
                 "p50_ms": round(self.percentile(50), 4), "p95_ms": round(self.percentile(95), 4),
                 "p99_ms": round(self.percentile(99), 4), "min_ms": round(self.min_ms, 4),
                 "max_ms": round(self.max_ms, 4)}

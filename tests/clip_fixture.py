@@ -9,6 +9,7 @@ from __future__ import annotations
 import random
 
 import numpy as np
+import pytest
 import torch
 from torch.utils.data import Dataset
 
@@ -79,3 +80,13 @@ def collate(items: list[dict]) -> dict:
     out = {k: torch.stack([it[k] for it in items]) for k in items[0] if k != "sequence"}
     out["sequence"] = [it["sequence"] for it in items]
     return out
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Import into a test module to run its models on one intra-op thread: on two shared
+    cores a second spinning thread makes small models several times slower, not faster."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -6,7 +6,7 @@ import json
 
 import pytest
 import torch
-from clip_fixture import RandomClips, collate
+from clip_fixture import RandomClips, collate, one_torch_thread  # noqa: F401 (autouse fixture)
 from safetensors.torch import load_file
 from support import small_config
 

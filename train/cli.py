@@ -45,6 +45,13 @@ def user_errors():
         raise click.ClickException(f"{e.filename}: not found") from None
 
 
+def _set_threads(threads: int | None) -> None:
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+
+
 def _device(name: str):
     from . import distributed as D
 
@@ -67,7 +74,6 @@ def _device(name: str):
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), help="Initial learning rate.")
 @click.option("--lr-step", "lr_step_epochs", type=click.IntRange(min=1), help="Divide the lr by 1/gamma every N epochs.")
 @click.option("--grad-clip", "grad_clip_norm", type=click.FloatRange(min=0), help="Max gradient L2 norm (0 = off).")
-@click.option("--clips-per-sequence", type=click.IntRange(min=1), help="Random clips drawn per training sequence per epoch.")
 @click.option("--workers", type=click.IntRange(min=0), help="DataLoader workers per process.")
 @click.option("--cache-dir", type=click.Path(file_okay=False), help="Decoded-frame cache of the data layer.")
 @click.option("--text-cache-dir", type=click.Path(file_okay=False), help="Where CLIP weights are cached (never downloaded).")
@@ -75,10 +81,11 @@ def _device(name: str):
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 @click.option("--amp", is_flag=True, default=None, help="Mixed precision (float16 on CUDA, bfloat16 on CPU).")
 @click.option("--seed", type=int, help="Seed of initialisation, data order and augmentation.")
+@click.option("--threads", type=click.IntRange(min=1), help="CPU threads per process for PyTorch (default: its own choice).")
 @click.option("--no-progress", is_flag=True, help="No progress bar (one line per epoch still).")
 def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batch_size, lr, lr_step_epochs,
-               grad_clip_norm, clips_per_sequence, workers, cache_dir, text_cache_dir, hand_type_labels, device, amp,
-               seed, no_progress):
+               grad_clip_norm, workers, cache_dir, text_cache_dir, hand_type_labels, device, amp,
+               seed, threads, no_progress):
     """Train an FHTP model; writes config.json, metrics.jsonl, best/last checkpoints into --out.
 
     Training settings come from the preset (see fhtp.train.optim.TRAIN_PRESETS) and the
@@ -94,8 +101,9 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
     from .optim import TrainConfig, train_preset
 
     cli_train = dict(epochs=epochs, batch_size=batch_size, lr=lr, lr_step_epochs=lr_step_epochs,
-                     grad_clip_norm=grad_clip_norm, clips_per_sequence=clips_per_sequence, workers=workers, seed=seed,
+                     grad_clip_norm=grad_clip_norm, workers=workers, seed=seed,
                      amp=amp)
+    _set_threads(threads)
     with user_errors():
         if resume:
             if preset or overrides:
@@ -141,7 +149,7 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
             if ctx.is_main:
                 n = sum(p.numel() for p in model.parameters())
                 click.echo(f"fhtp-train: {model.cfg.preset} model, {n / 1e6:.2f} M parameters, "
-                           f"{len(prepared.train_set)} training sequences, "
+                           f"{len(prepared.train_set.sequences)} training sequences ({len(prepared.train_set)} clips per epoch), "
                            f"{len(prepared.val_set) if prepared.val_set is not None else 0} validation windows, "
                            f"{ctx.world_size} process(es) on {ctx.device}", err=True)
             result = fit(model, prepared.train_set, prepared.val_set, train_cfg, run_dir,
@@ -175,9 +183,11 @@ def _label_sizes(cfg) -> dict:
 @click.option("--hand-type-labels", type=click.Path(exists=True))
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 @click.option("--amp", is_flag=True)
+@click.option("--threads", type=click.IntRange(min=1), help="CPU threads for PyTorch (default: its own choice).")
 def eval_main(checkpoint, data_kind, root, split, out_dir, per_action, batch_size, workers, cache_dir, hand_type_labels,
-              device, amp):
+              device, amp, threads):
     """Evaluate CHECKPOINT (an fhtp .safetensors) on one split: JSON, Markdown and PNG plots."""
+    _set_threads(threads)
     with user_errors():
         if not Path(root).is_dir():
             raise click.BadParameter(f"{root}: not a folder", param_hint="--root")
@@ -202,17 +212,18 @@ def evaluate_checkpoint(checkpoint, data_kind: str, root: str, split: str = "tes
     from .experiment import DataSpec, data_facts, open_split
 
     ckpt = load_checkpoint(checkpoint)  # refuses pickles and mis-shaped weights with one line
-    from .data import collate_clips
+    from .data import collate_clips, describe_dataset
 
     cfg = ckpt.config
+    info = describe_dataset(data_kind, root, ckpt.taxonomy)
+    facts = data_facts(info, ckpt.taxonomy)
+    wrong = [f"{k}={getattr(cfg, k)} but the data has {facts[k]}" for k in facts if getattr(cfg, k) != facts[k]]
+    if wrong:
+        raise CheckpointError(f"{checkpoint}: the model does not fit {root} ({'; '.join(wrong)})")
+    if info.labels.actions != ckpt.labels.actions or info.labels.objects != ckpt.labels.objects:
+        raise CheckpointError(f"{checkpoint}: the model's action/object names differ from those of {root}")
     spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir, hand_type_labels=hand_type_labels)
     dataset = open_split(spec, split, cfg, ckpt.taxonomy, training=False)
-    facts = data_facts(dataset, ckpt.taxonomy)
-    wrong = [f"{k} {getattr(cfg, k)} vs {facts[k]}" for k in facts if getattr(cfg, k) != facts[k]]
-    if wrong:
-        raise CheckpointError(f"{checkpoint}: the model does not fit {root} {split} ({'; '.join(wrong)})")
-    if dataset.labels.actions != ckpt.labels.actions or dataset.labels.objects != ckpt.labels.objects:
-        raise CheckpointError(f"{checkpoint}: the model's action/object names differ from those of {root}")
     ctx_device = _device(device).device
     model = ckpt.model.to(ctx_device)
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers, collate_fn=collate_clips)

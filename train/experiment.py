@@ -42,7 +42,7 @@ def open_split(spec: DataSpec, split: str, cfg: FHTPConfig, taxonomy: Taxonomy, 
 
 
 def data_facts(dataset, taxonomy: Taxonomy) -> dict[str, int]:
-    """The label-space sizes a dataset implies."""
+    """The label-space sizes a dataset (or the data layer's DatasetInfo) implies."""
     return {"num_hands": int(dataset.num_hands), "num_actions": len(dataset.labels.actions),
             "num_objects": len(dataset.labels.objects), "num_hand_types": len(taxonomy)}
 
@@ -70,15 +70,15 @@ class Prepared:
 
 
 def prepare_data(spec: DataSpec, cfg: FHTPConfig, overrides: list[str], seed: int = 0, with_val: bool = True) -> Prepared:
-    """Open the train (and val) split and fit the config's label spaces to them."""
+    """Fit the config's label spaces to the dataset, then open its train (and val) split."""
+    from .data import describe_dataset
+
     taxonomy = load_taxonomy(cfg.taxonomy)
-    train_set = open_split(spec, "train", cfg, taxonomy, training=True, seed=seed)
-    fitted = fit_config_to_data(cfg, data_facts(train_set, taxonomy), user_set_keys(overrides), spec.root)
-    if fitted.num_hands != cfg.num_hands:
-        # Joints per clip follow the config: reopen with the dataset's number of hands.
-        train_set = open_split(spec, "train", fitted, taxonomy, training=True, seed=seed)
+    info = describe_dataset(spec.data, spec.root, taxonomy)
+    fitted = fit_config_to_data(cfg, data_facts(info, taxonomy), user_set_keys(overrides), spec.root)
+    train_set = open_split(spec, "train", fitted, taxonomy, training=True, seed=seed)
     val_set = open_split(spec, "val", fitted, taxonomy, training=False, seed=seed) if with_val else None
-    return Prepared(fitted, taxonomy, train_set, val_set, dict(train_set.default_intrinsics))
+    return Prepared(fitted, taxonomy, train_set, val_set, dict(info.default_intrinsics))
 
 
 def build_model(cfg: FHTPConfig, taxonomy: Taxonomy, text_cache_dir: str | None = None, seed: int = 0) -> FHTP:

@@ -9,7 +9,8 @@ Run directory:
     best.safetensors         the model with the best validation score so far
 
 Resume continues bit-exactly: the state restores everything the next epoch draws from, and
-the data order of epoch e depends only on (seed, e) (DistributedSampler.set_epoch).
+the data order of epoch e depends only on (seed, e) (DistributedSampler.set_epoch; the data
+layer's random windows and augmentation depend on (seed, epoch, item) through set_epoch).
 """
 from __future__ import annotations
 
@@ -53,19 +54,6 @@ class FitResult:
     best: dict  # the best validation summary, with its epoch and elapsed_s
     elapsed_s: float
     history: list[dict] = field(default_factory=list)  # this call's metrics lines
-
-
-class RepeatedDataset(Dataset):
-    """Each item `repeats` times: with random windows, one epoch sees several clips per sequence."""
-
-    def __init__(self, dataset: Dataset, repeats: int):
-        self.dataset, self.repeats = dataset, repeats
-
-    def __len__(self) -> int:
-        return len(self.dataset) * self.repeats
-
-    def __getitem__(self, i: int):
-        return self.dataset[i % len(self.dataset)]
 
 
 def selection_score(summary: dict) -> tuple[float, float]:
@@ -137,9 +125,9 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
         _truncate_metrics(run_dir / METRICS_FILE, start_epoch)
 
     ddp_model = D.wrap_model(model, ctx)
-    sampler = DistributedSampler(RepeatedDataset(train_set, train_cfg.clips_per_sequence), num_replicas=ctx.world_size,
-                                 rank=ctx.rank, shuffle=True, seed=train_cfg.seed, drop_last=False)
-    loader = DataLoader(sampler.dataset, batch_size=train_cfg.batch_size, sampler=sampler, num_workers=train_cfg.workers,
+    sampler = DistributedSampler(train_set, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True,
+                                 seed=train_cfg.seed, drop_last=False)
+    loader = DataLoader(train_set, batch_size=train_cfg.batch_size, sampler=sampler, num_workers=train_cfg.workers,
                         collate_fn=collate_fn, drop_last=len(sampler) > train_cfg.batch_size,
                         pin_memory=device.type == "cuda")
     val_loader = None
@@ -154,6 +142,8 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
     for epoch in range(start_epoch, train_cfg.epochs):
         t0 = time.perf_counter()
         sampler.set_epoch(epoch)
+        if hasattr(train_set, "set_epoch"):  # the data layer's random windows and augmentation
+            train_set.set_epoch(epoch)
         ddp_model.train()
         sums = {k: 0.0 for k in LOSS_KEYS}
         steps = 0

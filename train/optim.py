@@ -26,9 +26,6 @@ class TrainConfig:
     lr_gamma: float = 0.1
     weight_decay: float = 0.0
     grad_clip_norm: float = 1.0  # max global L2 norm of the gradients; 0 turns clipping off
-    # An epoch is one random clip from every training sequence, times this factor (synthetic
-    # benchmarks have few, long sequences).
-    clips_per_sequence: int = 1
     workers: int = 2  # DataLoader worker processes per rank
     seed: int = 0
     amp: bool = False  # autocast: float16 + GradScaler on CUDA, bfloat16 on CPU
@@ -46,7 +43,6 @@ class TrainConfig:
         need(0 < self.lr_gamma <= 1, "lr_gamma", "must be in (0, 1]")
         need(self.weight_decay >= 0, "weight_decay", "must be >= 0")
         need(self.grad_clip_norm >= 0, "grad_clip_norm", "must be >= 0 (0 = off)")
-        need(self.clips_per_sequence >= 1, "clips_per_sequence", "must be at least 1")
         need(self.workers >= 0, "workers", "must be >= 0")
         need(self.val_every >= 1, "val_every", "must be at least 1")
         return self
@@ -72,7 +68,7 @@ class TrainConfig:
 TRAIN_PRESETS: dict[str, dict] = {
     "paper-fpha": {},
     "paper-h2o": {},
-    "tiny": {"epochs": 16, "batch_size": 8, "lr": 1e-3, "lr_step_epochs": 12, "clips_per_sequence": 2},
+    "tiny": {"epochs": 16, "batch_size": 8, "lr": 1e-3, "lr_step_epochs": 12},
 }
 
 

@@ -1,0 +1,204 @@
+"""The paper's Table 3, reproduced on a generated benchmark: the tiny preset trained with
+each hand-type setting (none = HTT, aux, probs, text = FHTP) and with each global cue
+removed from FHTP, on the same data and the same seeds, evaluated on the held-out test
+subjects; mean ± std over seeds of action accuracy (per video), hand-type frame accuracy
+and MEPE, as Markdown and JSON.
+
+    python -m fhtp.benchmarks.ablation --root /work/data/synth-fpha --out /work/runs/ablation
+
+Every run writes its own run directory and result.json; an interrupted ablation started
+again with the same --out skips the runs already finished.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import click
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Setting:
+    key: str
+    label: str  # the row label in the table
+    overrides: dict
+
+
+SETTINGS: tuple[Setting, ...] = (
+    Setting("none", "HTT: no hand type", {"hand_type_feature": "none"}),
+    Setting("aux", "hand type as auxiliary loss only", {"hand_type_feature": "aux"}),
+    Setting("probs", "hand-type probabilities in F_agg", {"hand_type_feature": "probs"}),
+    Setting("text", "FHTP: hand-type text embedding in F_agg", {"hand_type_feature": "text"}),
+    Setting("text-no-image", "FHTP without the image cue F_H", {"hand_type_feature": "text", "global_cues": ["pose", "object"]}),
+    Setting("text-no-pose", "FHTP without the pose cue F_P", {"hand_type_feature": "text", "global_cues": ["image", "object"]}),
+    Setting("text-no-object", "FHTP without the object cue F_O", {"hand_type_feature": "text", "global_cues": ["image", "pose"]}),
+)
+METRICS = ("action_video_acc", "hand_type_acc", "mepe_mm", "action_window_acc", "object_acc", "mepe_ra_mm")
+
+
+@dataclass
+class RunResult:
+    setting: str
+    seed: int
+    best_epoch: int | None
+    train_s: float
+    test: dict  # EvalReport.summary() on the test split
+
+
+def run_one(setting: Setting, seed: int, prepared, test_set, spec, base_overrides: list[str], train_cfg, out: Path,
+            log) -> RunResult:
+    """Train one (setting, seed) and evaluate its best checkpoint on the test split."""
+    import torch
+    from torch.utils.data import DataLoader
+
+    from fhtp.models.checkpoint import load_checkpoint
+    from fhtp.train.data import collate_clips
+    from fhtp.train.evaluate import compute_report, predict
+    from fhtp.train.experiment import build_model, checkpoint_extra
+    from fhtp.train.loop import BEST, fit
+
+    run_dir = out / "runs" / f"{setting.key}-seed{seed}"
+    done = run_dir / "result.json"
+    if done.is_file():
+        log(f"{setting.key} seed {seed}: done before, reusing {done}")
+        return RunResult(**json.loads(done.read_text(encoding="utf-8")))
+    cfg = prepared.cfg.replace(**setting.overrides)
+    model = build_model(cfg, prepared.taxonomy, seed=seed)
+    tc = train_cfg.replace(seed=seed)
+    resume = (run_dir / "last.safetensors").is_file()
+    t0 = time.perf_counter()
+    result = fit(model, prepared.train_set, prepared.val_set, tc, run_dir, labels=prepared.train_set.labels,
+                 taxonomy=prepared.taxonomy, run_info={**spec.to_dict(), "ablation": setting.key},
+                 extra=checkpoint_extra(prepared, spec), resume=resume, progress=False,
+                 log=lambda line: log(f"  [{setting.key} s{seed}] {line}"))
+    train_s = time.perf_counter() - t0 if not resume else result.elapsed_s
+    best = load_checkpoint(run_dir / BEST)
+    loader = DataLoader(test_set, batch_size=tc.batch_size, shuffle=False, num_workers=tc.workers,
+                        collate_fn=collate_clips)
+    with torch.no_grad():
+        report = compute_report(predict(best.model, loader), best.labels)
+    rr = RunResult(setting=setting.key, seed=seed, best_epoch=result.best.get("epoch"), train_s=round(train_s, 1),
+                   test=report.summary())
+    done.write_text(json.dumps(asdict(rr), indent=2) + "\n", encoding="utf-8")
+    log(f"{setting.key} seed {seed}: test action {_pct(rr.test['action_video_acc'])}, hand type "
+        f"{_pct(rr.test['hand_type_acc'])}, MEPE {_mm(rr.test['mepe_mm'])} ({train_s / 60:.1f} min)")
+    return rr
+
+
+def summarise(results: list[RunResult]) -> list[dict]:
+    """One row per setting (in SETTINGS order): mean and sample std over seeds of each metric."""
+    rows = []
+    for s in SETTINGS:
+        runs = [r for r in results if r.setting == s.key]
+        if not runs:
+            continue
+        row = {"setting": s.key, "label": s.label, "seeds": sorted(r.seed for r in runs),
+               "train_min_mean": float(np.mean([r.train_s for r in runs])) / 60}
+        for m in METRICS:
+            values = [r.test[m] for r in runs if r.test.get(m) is not None]
+            row[m] = {"mean": float(np.mean(values)) if values else None,
+                      "std": float(np.std(values, ddof=1)) if len(values) > 1 else (0.0 if values else None),
+                      "values": values}
+        rows.append(row)
+    return rows
+
+
+def _pct(x):
+    return "n/a" if x is None else f"{100 * x:.1f}%"
+
+
+def _mm(x):
+    return "n/a" if x is None else f"{x:.1f} mm"
+
+
+def _cell(stat: dict, scale: float, digits: int) -> str:
+    if stat["mean"] is None:
+        return "–"
+    return f"{scale * stat['mean']:.{digits}f} ± {scale * stat['std']:.{digits}f}"
+
+
+def table_markdown(rows: list[dict], header: str) -> str:
+    lines = [header, "",
+             "| setting | action acc. (%) ↑ | hand-type acc. (%) ↑ | MEPE (mm) ↓ | action acc. per window (%) | MEPE-RA (mm) |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['label']} | {_cell(r['action_video_acc'], 100, 1)} | {_cell(r['hand_type_acc'], 100, 1)} | "
+                     f"{_cell(r['mepe_mm'], 1, 1)} | {_cell(r['action_window_acc'], 100, 1)} | {_cell(r['mepe_ra_mm'], 1, 1)} |")
+    return "\n".join(lines) + "\n"
+
+
+@click.command("fhtp-ablation", context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--data", "data_kind", type=click.Choice(["fpha", "h2o", "synth"]), default="synth", show_default=True)
+@click.option("--root", required=True, type=click.Path(exists=True, file_okay=False), help="The benchmark (e.g. an fhtp-synth tree).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Where runs/, ablation.md and ablation.json go.")
+@click.option("--seeds", default="0,1,2", show_default=True, help="Comma-separated seeds; every setting uses all of them.")
+@click.option("--settings", "setting_keys", default=",".join(s.key for s in SETTINGS), show_default=True,
+              help="Comma-separated settings to run.")
+@click.option("--preset", default="tiny", show_default=True)
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Model config override for every run.")
+@click.option("--epochs", type=click.IntRange(min=1), default=6, show_default=True, help="Epochs per run (shorter than the headline model).")
+@click.option("--lr-step", "lr_step_epochs", type=click.IntRange(min=1), default=5, show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=1), help="Default: the preset's.")
+@click.option("--workers", type=click.IntRange(min=0), default=1, show_default=True)
+@click.option("--cache-dir", type=click.Path(file_okay=False))
+def main(data_kind, root, out_dir, seeds, setting_keys, preset, overrides, epochs, lr_step_epochs,
+         batch_size, workers, cache_dir):
+    """Train and evaluate every (setting, seed); write ablation.md and ablation.json into --out."""
+    from fhtp.models.config import ConfigError, preset_config
+    from fhtp.train.cli import user_errors
+    from fhtp.train.experiment import DataSpec, open_split, prepare_data
+    from fhtp.train.optim import train_preset
+
+    try:
+        seed_list = [int(s) for s in seeds.split(",") if s.strip()]
+    except ValueError:
+        raise click.BadParameter(f"{seeds!r}: expected comma-separated integers", param_hint="--seeds") from None
+    by_key = {s.key: s for s in SETTINGS}
+    chosen = [k.strip() for k in setting_keys.split(",") if k.strip()]
+    unknown = [k for k in chosen if k not in by_key]
+    if unknown:
+        raise click.BadParameter(f"unknown setting(s) {', '.join(unknown)}; choose from {', '.join(by_key)}",
+                                 param_hint="--settings")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def log(line: str) -> None:
+        click.echo(line, err=True)
+        with open(out / "ablation.log", "a", encoding="utf-8") as f:
+            f.write(line + "\n")
+
+    with user_errors():
+        try:
+            cfg = preset_config(preset).with_overrides(list(overrides))
+            tc = train_preset(preset).replace(epochs=epochs, lr_step_epochs=lr_step_epochs, batch_size=batch_size,
+                                              workers=workers)
+        except ConfigError as e:
+            raise click.ClickException(str(e)) from None
+        spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir)
+        prepared = prepare_data(spec, cfg, list(overrides), seed=0)
+        test_set = open_split(spec, "test", prepared.cfg, prepared.taxonomy, training=False)
+        log(f"ablation: {len(chosen)} settings x {len(seed_list)} seeds, {tc.epochs} epochs each "
+            f"(lr {tc.lr:g}, /{1 / tc.lr_gamma:g} at epoch {tc.lr_step_epochs}, batch {tc.batch_size}, "
+            f"{len(prepared.train_set)} training clips per epoch), "
+            f"{len(test_set)} test windows")
+        t0 = time.perf_counter()
+        results = [run_one(by_key[k], seed, prepared, test_set, spec, list(overrides), tc, out, log)
+                   for seed in seed_list for k in chosen]
+    rows = summarise(results)
+    header = (f"Ablation (paper Table 3 shape) on `{root}` ({data_kind}), preset `{preset}`"
+              f"{' with ' + ' '.join(overrides) if overrides else ''}: {tc.epochs} epochs per run "
+              f"(a shorter schedule than the headline tiny model), seeds {', '.join(map(str, seed_list))}; "
+              f"test split (held-out subjects), mean ± std over seeds. Action accuracy is per video.")
+    (out / "ablation.md").write_text(table_markdown(rows, header), encoding="utf-8")
+    (out / "ablation.json").write_text(json.dumps(
+        {"header": header, "rows": rows, "runs": [asdict(r) for r in results],
+         "train": tc.to_dict(), "model_overrides": list(overrides), "wall_min": (time.perf_counter() - t0) / 60},
+        indent=2) + "\n", encoding="utf-8")
+    click.echo(table_markdown(rows, header))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,42 @@
+"""Two processes on the CPU (gloo) through torchrun and fhtp-train: the run trains and both
+ranks hold bit-identical weights after every epoch."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+from safetensors.torch import load_file
+from synth_tree import SMALL_SETS, small_fpha_tree
+
+from fhtp.train.distributed import weights_digest
+
+
+def test_two_gloo_processes_train_and_agree_on_the_weights(tmp_path_factory, tmp_path):
+    tree = small_fpha_tree(tmp_path_factory)
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           "-m", "fhtp.train.cli", "--preset", "tiny", "--data", "synth", "--root", str(tree), "--out", str(out),
+           "--epochs", "3", "--batch-size", "2", "--workers", "0", "--lr", "1e-3", "--threads", "1", "--no-progress"]
+    for s in SMALL_SETS:
+        cmd += ["--set", s]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
+    lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [line["epoch"] for line in lines] == [1, 2, 3]
+    for line in lines:
+        assert line["world_size"] == 2
+        assert len(line["weights_sha256"]) == 2 and len(set(line["weights_sha256"])) == 1
+    # 36 training clips shared by 2 ranks at 2 clips per step: 9 steps per rank and epoch.
+    assert lines[0]["steps"] == 9
+    assert lines[-1]["train"]["total"] < lines[0]["train"]["total"]
+
+    # The checkpoint rank 0 wrote is the weights both ranks agreed on.
+    from fhtp.models.checkpoint import load_checkpoint
+
+    model = load_checkpoint(out / "last.safetensors").model
+    assert weights_digest(model) == lines[-1]["weights_sha256"][0]
+    assert load_file(out / "last.safetensors").keys() == model.state_dict().keys()

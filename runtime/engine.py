@@ -289,7 +289,6 @@ class Stream:
 
     def _segment_step(self, n_valid: int, emit_frames: bool) -> list[Result]:
         """Local graph on the segment buffer with its first n_valid frames real."""
-        e = self.engine
         self._segment_valid[0, :n_valid] = True
         self._segment_valid[0, n_valid:] = False
         self._segment[0, n_valid:] = 0.0

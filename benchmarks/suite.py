@@ -304,36 +304,16 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
         log(f"  {name:<14} kernel time {prof['kernel_ms_per_call']:.2f} ms/call: {top}")
 
     # -- end to end
-    with monitor.section("end to end", log), tempfile.TemporaryDirectory(prefix="fhtp-bench-clip-") as tmp:
-        clip, clip_path = _clip(options.clip, manifest, plans.clip_seconds, Path(tmp))
-        live_fps = LIVE_FPS
-        file_runs, live_runs = [], []
-        try:
-            for p in precisions:
-                file_runs.append(run_engine(folder, clip_path, precision=p, threads=T,
-                                            micro_batch=options.engine_micro_batch))
-                _log_run(file_runs[-1], log)
-            for p in precisions:
-                live_runs.append(run_engine(folder, clip_path, precision=p, threads=T,
-                                            micro_batch=options.engine_micro_batch, live=True, fps=live_fps))
-                _log_run(live_runs[-1], log)
-            fast = precisions[-1]  # int8 where the bundle has it
-            live_runs.append(run_engine(folder, clip_path, precision=fast, threads=T, micro_batch=1,
-                                        pose_mode="sliding", live=True, fps=live_fps))
-            _log_run(live_runs[-1], log)
-        except EngineRunError as e:
-            raise BenchError(str(e)) from None
+    with monitor.section("end to end", log):
+        end_to_end, file_runs, live_runs = _end_to_end(options, folder, manifest, precisions, T, plans, log)
     for r in live_runs:
         key = f"live {r.precision} {r.pose_mode}"
         if r.frame_to_pose:
             samples[f"frame→pose {key}"] = r.frame_to_pose.samples_ms
         if r.frame_to_action:
             samples[f"frame→action {key}"] = r.frame_to_action.samples_ms
-    end_to_end = {"clip": clip, "file": [_run_entry(r, timings, T) for r in file_runs],
-                  "live": [_run_entry(r, timings, T) for r in live_runs],
-                  "cold_start": [{"precision": r.precision, "run": _run_name(r), **r.cold_start}
-                                 for r in file_runs + live_runs],
-                  "torch_imported_by_engine": any(r.torch_imported for r in file_runs + live_runs)}
+    end_to_end["file"] = [_run_entry(r, timings, T) for r in file_runs]
+    end_to_end["live"] = [_run_entry(r, timings, T) for r in live_runs]
 
     # -- PyTorch baselines
     reference = None
@@ -390,6 +370,32 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
             f"{'met' if t['met'] else 'MISSED' if t['met'] is False else 'n/a'}")
     log(f"report: {options.out}")
     return report
+
+
+def _end_to_end(options: BenchOptions, folder: Path, manifest: Manifest, precisions: list[str], T: int,
+                plans: Plans, log: Callable[[str], None]) -> tuple[dict, list[EngineRun], list[EngineRun]]:
+    """File runs (throughput, nothing dropped) and live 30 fps runs of every precision, plus
+    a live run in sliding pose mode of the fastest precision; each in a fresh process."""
+    file_runs: list[EngineRun] = []
+    live_runs: list[EngineRun] = []
+    with tempfile.TemporaryDirectory(prefix="fhtp-bench-clip-") as tmp:
+        clip, clip_path = _clip(options.clip, manifest, plans.clip_seconds, Path(tmp))
+        plan = [(p, "segment", False, options.engine_micro_batch) for p in precisions]
+        plan += [(p, "segment", True, options.engine_micro_batch) for p in precisions]
+        plan.append((precisions[-1], "sliding", True, 1))  # int8 where the bundle has it
+        for precision, pose_mode, live, micro_batch in plan:
+            try:
+                run = run_engine(folder, clip_path, precision=precision, threads=T, micro_batch=micro_batch,
+                                 pose_mode=pose_mode, live=live, fps=LIVE_FPS if live else None)
+            except EngineRunError as e:
+                raise BenchError(str(e)) from None
+            _log_run(run, log)
+            (live_runs if live else file_runs).append(run)
+    runs = file_runs + live_runs
+    summary = {"clip": clip,
+               "cold_start": [{"precision": r.precision, "run": _run_name(r), **r.cold_start} for r in runs],
+               "torch_imported_by_engine": any(r.torch_imported for r in runs)}
+    return summary, file_runs, live_runs
 
 
 def _clip(given: Path | None, manifest: Manifest, seconds: float, tmp: Path) -> tuple[dict, Path]:

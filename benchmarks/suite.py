@@ -231,6 +231,8 @@ class _Bundle:
 def run_benchmark(options: BenchOptions, log: Callable[[str], None] = print) -> dict:
     """Run every section and write the report into options.out; returns the report."""
     plans = Plans.for_mode(options.quick)
+    if options.clip is not None:
+        probe_clip(options.clip)  # refuse a bad clip before minutes of measuring
     wait = options.wait_quiet_s if options.wait_quiet_s is not None else (0.0 if options.quick else 600.0)
     quiet = wait_for_quiet(options.max_load, wait, log)
     machine = describe_machine()
@@ -398,21 +400,26 @@ def _end_to_end(options: BenchOptions, folder: Path, manifest: Manifest, precisi
     return summary, file_runs, live_runs
 
 
+def probe_clip(path: Path) -> dict:
+    """Size, rate and length of a given video (BenchError when OpenCV cannot read it)."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    ok = cap.isOpened() and cap.grab()
+    width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    fps, frames = cap.get(cv2.CAP_PROP_FPS) or LIVE_FPS, int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    cap.release()
+    if not ok or width <= 0 or frames <= 0:
+        raise BenchError(f"--clip {path}: OpenCV cannot read it as a video")
+    return {"path": str(path), "width": width, "height": height, "fps": fps, "seconds": frames / fps,
+            "note": "given with --clip"}
+
+
 def _clip(given: Path | None, manifest: Manifest, seconds: float, tmp: Path) -> tuple[dict, Path]:
     """The clip of the end-to-end runs: a given video file, or one rendered at twice the
     input size (so decode, crop and resize are part of every run)."""
     if given is not None:
-        import cv2
-
-        cap = cv2.VideoCapture(str(given))
-        ok = cap.isOpened()
-        width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-        fps, frames = cap.get(cv2.CAP_PROP_FPS) or LIVE_FPS, int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-        cap.release()
-        if not ok or width <= 0 or frames <= 0:
-            raise BenchError(f"--clip {given}: OpenCV cannot read it as a video")
-        return ({"path": str(given), "width": width, "height": height, "fps": fps, "seconds": frames / fps,
-                 "note": "given with --clip"}, given)
+        return probe_clip(given), given
     W, H = int(manifest.input["width"]), int(manifest.input["height"])
     path = render_clip(tmp / "clip.mp4", 2 * W, 2 * H, LIVE_FPS, seconds)
     return ({"path": None, "width": 2 * W, "height": 2 * H, "fps": LIVE_FPS, "seconds": seconds,

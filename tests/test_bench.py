@@ -216,3 +216,12 @@ def test_manifest_costs_accept_flops_or_macs_and_need_all_three_graphs():
     cost = {"encoder": {"flops": 10}, "local": {"macs": 3}, "global": {"flops": 4, "params": 2}}
     assert costs_from_manifest(cost)["local"]["flops"] == 6
     assert costs_from_manifest({"encoder": {"flops": 10}}) is None
+
+
+def test_a_clip_that_is_not_a_video_is_refused_before_measuring(tmp_path, bundle):
+    fake = tmp_path / "clip.mp4"
+    fake.write_text("not a video")
+    result = CliRunner().invoke(main, ["--model", str(bundle), "--out", str(tmp_path / "o"), "--quick",
+                                       "--clip", str(fake)])
+    assert result.exit_code != 0 and "clip.mp4" in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "o" / "bench.json").exists()

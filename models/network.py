@@ -116,7 +116,8 @@ class FHTP(nn.Module):
             out["hand_type_logits"] = logits
             if cfg.hand_type_feature == "text":
                 # The prior: the text embedding of the predicted type, a Gather on the table.
-                embedding = self.hand_type_text_table[logits.argmax(dim=-1)]  # (B, k, Hn, E)
+                # (embedding, not indexing: both ONNX exporters then emit a plain Gather on the table)
+                embedding = nn.functional.embedding(logits.argmax(dim=-1), self.hand_type_text_table)  # (B, k, Hn, E)
                 cues.append(self.hand_type_to_token(embedding).flatten(2))
             elif cfg.hand_type_feature == "probs":
                 cues.append(self.hand_type_to_token(logits.softmax(dim=-1)).flatten(2))

@@ -34,7 +34,7 @@ SUMMARY_JSON = "synth_summary.json"
 SUMMARY_MD = "synth_summary.md"
 HAND_TYPES_PLAIN = "hand_types"
 HAND_TYPES_CSV = "hand_types_csv"
-VISIBLE_JOINTS_MIN = 7  # fewer joints in view and unoccluded: the hand type is Invisible
+VISIBLE_JOINTS_MIN = 4  # fewer joints in view and unoccluded: the hand type is Invisible
 SCENARIOS = {"juice_bottle": "kitchen", "milk_carton": "kitchen", "soda_can": "kitchen", "mug": "kitchen", "sponge": "kitchen",
              "ball": "social", "card": "social", "pen": "office", "spray_bottle": "house", "jar": "kitchen", "phone": "office"}
 

@@ -6,8 +6,8 @@ A left hand is the mirror image (x negated) of a right hand with the same angles
 
 Pose vector (POSE_DIM = 21 angles, radians):
     0-4   thumb: yaw (in the palm plane, from +y toward +x), pitch (toward the palm, +z),
-          roll (turns the thumb's flexion plane from the palm plane toward +z),
-          mcp flexion, ip flexion
+          roll (turns the thumb's flexion plane about its metacarpal; 0: the thumb curls
+          toward the pads of the index and middle fingers), mcp flexion, ip flexion
     5-20  index, middle, ring, little: abduction, mcp, pip, dip flexion (4 each)
 Joints come out in fhtp.runtime.skeleton's order (wrist, then thumb..little, each
 MCP, PIP, DIP, TIP); the thumb's "MCP" is its base near the wrist (anatomically the CMC).
@@ -29,7 +29,7 @@ def finger_slice(finger: int) -> slice:
 
 
 # Joint limits, (POSE_DIM, 2).
-_THUMB_LIMITS = [(0.0, 1.5), (-0.3, 1.45), (-0.4, 1.7), (-0.35, 1.1), (-0.45, 1.5)]
+_THUMB_LIMITS = [(-0.2, 1.5), (-0.3, 1.45), (-0.8, 0.8), (-0.35, 1.1), (-0.45, 1.5)]
 _FINGER_LIMITS = [(-0.38, 0.38), (-0.5, 1.65), (-0.05, 1.9), (-0.12, 1.45)]
 POSE_LIMITS = np.array(_THUMB_LIMITS + _FINGER_LIMITS * 4, dtype=np.float64)
 
@@ -92,15 +92,20 @@ def forward_kinematics(pose: np.ndarray, shape: HandShape, left: bool = False) -
     out = np.zeros((n, 21, 3))
     ex, ey, ez = np.eye(3)
 
-    # Thumb: a metacarpal direction from yaw and pitch, then flexion in a rolled plane.
+    # Thumb: a metacarpal direction from yaw and pitch; MCP and IP flexion curl it toward
+    # the pads of the index and middle fingers (opposition), the plane turned about the
+    # metacarpal by roll.
     yaw, pitch, roll, mcp, ip = (p[:, i] for i in range(5))
     d_m = (np.cos(pitch)[:, None] * (np.sin(yaw)[:, None] * ex + np.cos(yaw)[:, None] * ey)
            + np.sin(pitch)[:, None] * ez)
-    w0 = np.cos(roll)[:, None] * (-ex) + np.sin(roll)[:, None] * ez
-    w = w0 - (w0 * d_m).sum(-1, keepdims=True) * d_m
-    w /= np.linalg.norm(w, axis=-1, keepdims=True).clip(1e-9)
     out[:, 1] = thumb_base
     out[:, 2] = out[:, 1] + thumb_bones[0] * d_m
+    pads = np.array([0.0, 0.095, 0.045]) * shape.scale
+    w0 = pads - out[:, 2]
+    w0 = w0 - (w0 * d_m).sum(-1, keepdims=True) * d_m
+    w0 /= np.linalg.norm(w0, axis=-1, keepdims=True).clip(1e-9)
+    b = np.cross(d_m, w0)
+    w = np.cos(roll)[:, None] * w0 + np.sin(roll)[:, None] * b
     a1 = mcp[:, None]
     a2 = (mcp + ip)[:, None]
     out[:, 3] = out[:, 2] + thumb_bones[1] * (np.cos(a1) * d_m + np.sin(a1) * w)
@@ -137,11 +142,15 @@ def rotation_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
 
 
-def frame_from_axes(x: np.ndarray | None = None, y: np.ndarray | None = None, z: np.ndarray | None = None) -> np.ndarray:
-    """A rotation (columns = axes) from two given axes; the first given is kept exactly."""
+def frame_from_axes(x: np.ndarray | None = None, y: np.ndarray | None = None, z: np.ndarray | None = None,
+                    keep: str | None = None) -> np.ndarray:
+    """A rotation (columns = axes) from two given axes; `keep` ("x", "y" or "z"; default the
+    first given in x, y, z order) is kept exactly, the other is made orthogonal to it."""
     given = [(i, np.asarray(v, dtype=np.float64)) for i, v in enumerate((x, y, z)) if v is not None]
     if len(given) < 2:
         raise ValueError("frame_from_axes needs two axes")
+    if keep is not None:
+        given.sort(key=lambda g: g[0] != "xyz".index(keep))
     (i, a), (j, b) = given[:2]
     a = a / np.linalg.norm(a)
     b = b - (b @ a) * a

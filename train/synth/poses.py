@@ -84,7 +84,7 @@ def _closing(thumb=True, fingers=(1,)) -> np.ndarray:
     return d
 
 
-RELAXED = _pose((0.55, 0.35, 0.35, 0.25, 0.25), (0.05, 0.30, 0.40, 0.25), (0.0, 0.35, 0.45, 0.3),
+RELAXED = _pose((0.55, 0.35, 0.0, 0.25, 0.25), (0.05, 0.30, 0.40, 0.25), (0.0, 0.35, 0.45, 0.3),
                 (-0.03, 0.40, 0.50, 0.3), (-0.06, 0.45, 0.55, 0.3))
 FIST_FINGERS = _fingers(1.55, 1.85, 1.0, abd=(0.0, 0.0, 0.0, -0.03))
 CURLED = [(0.0, 1.25, 1.5, 0.85)] * 4
@@ -95,78 +95,78 @@ SPECS: tuple[HandTypeSpec, ...] = (
     HandTypeSpec("Relaxed Hand", RELAXED),
     HandTypeSpec("Open Hand", _pose((1.05, 0.15, 0.0, 0.0, 0.0), (0.18, 0.0, 0.05, 0.05), (0.03, 0.0, 0.05, 0.05),
                                     (-0.12, 0.02, 0.05, 0.05), (-0.28, 0.05, 0.05, 0.05))),
-    HandTypeSpec("Fist", _pose((0.35, 0.95, 1.25, 0.55, 0.65), *FIST_FINGERS)),
+    HandTypeSpec("Fist", _pose((0.35, 0.95, 0.0, 0.55, 0.65), *FIST_FINGERS)),
     HandTypeSpec("Thumb Up", _pose((0.15, 0.0, 0.0, -0.15, -0.1), *FIST_FINGERS)),
     # Power grasps: the fingers conform to the cylinder (see fit_grip).
-    HandTypeSpec("Large Diameter", _pose((0.8, 0.9, 0.9, 0.3, 0.3), *_fingers(0.5, 0.7, 0.5, (0.06, 0.0, -0.05, -0.12))),
+    HandTypeSpec("Large Diameter", _pose((0.8, 0.9, 0.0, 0.3, 0.3), *_fingers(0.5, 0.7, 0.5, (0.06, 0.0, -0.05, -0.12))),
                  grip="wrap", wrap=(1, 2, 3, 4)),
-    HandTypeSpec("Medium Wrap", _pose((0.55, 1.0, 1.15, 0.45, 0.5), *_fingers(0.9, 1.3, 0.8, (0.03, 0.0, -0.03, -0.08))),
+    HandTypeSpec("Medium Wrap", _pose((0.55, 1.0, 0.0, 0.45, 0.5), *_fingers(0.9, 1.3, 0.8, (0.03, 0.0, -0.03, -0.08))),
                  grip="wrap", wrap=(1, 2, 3, 4)),
-    HandTypeSpec("Adducted Thumb", _pose((0.12, 0.35, 0.55, 0.15, 0.1), *_fingers(0.9, 1.3, 0.8, (0.0, 0.0, -0.02, -0.06))),
+    HandTypeSpec("Adducted Thumb", _pose((0.12, 0.35, 0.0, 0.15, 0.1), *_fingers(0.9, 1.3, 0.8, (0.0, 0.0, -0.02, -0.06))),
                  grip="wrap", wrap=(1, 2, 3, 4)),
     HandTypeSpec("Fixed Hook", _pose((0.6, 0.1, 0.0, 0.05, 0.1), *_fingers(0.25, 1.5, 0.95, (0.0, 0.0, -0.02, -0.05))),
                  grip="tips", contacts=(PIP["index"], PIP["middle"], PIP["ring"], DIP["index"], DIP["middle"], DIP["ring"])),
-    HandTypeSpec("Index Finger", _pose((0.5, 0.95, 1.1, 0.4, 0.4), (0.0, 0.35, 0.15, 0.1), *_fingers(0.9, 1.3, 0.8, (0.0, -0.03, -0.08))),
+    HandTypeSpec("Index Finger", _pose((0.5, 0.95, 0.0, 0.4, 0.4), (0.0, 0.35, 0.15, 0.1), *_fingers(0.9, 1.3, 0.8, (0.0, -0.03, -0.08))),
                  grip="wrap", wrap=(2, 3, 4)),
-    HandTypeSpec("Extension Type", _pose((0.95, 0.95, 0.8, 0.1, 0.05), *_fingers(0.55, 0.1, 0.05, (0.04, 0.0, -0.03, -0.07))),
+    HandTypeSpec("Extension Type", _pose((0.95, 0.95, 0.0, 0.1, 0.05), *_fingers(0.55, 0.1, 0.05, (0.04, 0.0, -0.03, -0.07))),
                  grip="tips", contacts=(_T["thumb"], _T["index"], _T["middle"]), close_delta=_closing(True, (1, 2, 3, 4))),
-    HandTypeSpec("Disk Grip", _pose((1.2, 0.75, 0.6, 0.2, 0.2), *_fingers(0.45, 0.55, 0.35, (0.22, 0.05, -0.13, -0.3))),
+    HandTypeSpec("Disk Grip", _pose((1.2, 0.75, 0.0, 0.2, 0.2), *_fingers(0.45, 0.55, 0.35, (0.22, 0.05, -0.13, -0.3))),
                  grip="palm"),
     # Intermediate grasps.
-    HandTypeSpec("Stick", _pose((0.5, 0.85, 0.9, 0.3, 0.5), (0.0, 0.75, 0.9, 0.5), (0.0, 0.85, 0.95, 0.5),
+    HandTypeSpec("Stick", _pose((0.5, 0.85, 0.0, 0.3, 0.5), (0.0, 0.75, 0.9, 0.5), (0.0, 0.85, 0.95, 0.5),
                                 (0.0, 1.25, 1.5, 0.9), (0.0, 1.3, 1.55, 0.9)),
                  grip="tips", contacts=(_T["thumb"], DIP["index"], DIP["middle"]), close_delta=_closing(True, (1, 2))),
-    HandTypeSpec("Writing Tripod", _pose((0.5, 0.9, 0.95, 0.3, 0.55), (0.02, 0.6, 0.7, 0.25), (0.0, 0.8, 1.1, 0.6),
+    HandTypeSpec("Writing Tripod", _pose((0.5, 0.9, 0.0, 0.3, 0.55), (0.02, 0.6, 0.7, 0.25), (0.0, 0.8, 1.1, 0.6),
                                          (0.0, 1.1, 1.4, 0.8), (0.0, 1.15, 1.45, 0.8)),
                  grip="tips", contacts=(_T["thumb"], _T["index"], DIP["middle"]), close_delta=_closing(True, (1, 2))),
-    HandTypeSpec("Lateral Tripod", _pose((0.2, 0.45, 0.8, 0.3, 0.25), (0.0, 1.0, 1.2, 0.6), (0.0, 1.1, 1.3, 0.7),
+    HandTypeSpec("Lateral Tripod", _pose((0.2, 0.45, -0.4, 0.3, 0.25), (0.0, 1.0, 1.2, 0.6), (0.0, 1.1, 1.3, 0.7),
                                          (0.0, 1.3, 1.6, 0.9), (0.0, 1.35, 1.6, 0.9)),
                  grip="tips", contacts=(_T["thumb"], PIP["index"], DIP["index"]), close_delta=_closing(True, ())),
-    HandTypeSpec("Abduction Grip", _pose((0.4, 0.8, 1.0, 0.5, 0.6), (-0.14, 0.45, 0.3, 0.2), (0.14, 0.45, 0.3, 0.2), *CURLED[:2]),
+    HandTypeSpec("Abduction Grip", _pose((0.4, 0.8, 0.0, 0.5, 0.6), (-0.14, 0.45, 0.3, 0.2), (0.14, 0.45, 0.3, 0.2), *CURLED[:2]),
                  grip="tips", contacts=(DIP["index"], DIP["middle"])),
-    HandTypeSpec("Thumb Tucked", _pose((0.2, 1.2, 1.3, 0.8, 0.6), *_fingers(1.0, 1.1, 0.6, (0.02, 0.0, -0.02, -0.05))),
+    HandTypeSpec("Thumb Tucked", _pose((0.2, 1.2, 0.0, 0.8, 0.6), *_fingers(1.0, 1.1, 0.6, (0.02, 0.0, -0.02, -0.05))),
                  grip="tips", contacts=(_T["thumb"], PIP["index"], PIP["middle"])),
     # Precision grasps.
-    HandTypeSpec("Parallel Extension", _pose((1.0, 1.0, 0.9, 0.0, 0.0), *_fingers(0.7, 0.0, 0.0, (0.05, 0.0, -0.04, -0.08))),
+    HandTypeSpec("Parallel Extension", _pose((1.0, 1.0, 0.0, 0.0, 0.0), *_fingers(0.7, 0.0, 0.0, (0.05, 0.0, -0.04, -0.08))),
                  grip="tips", contacts=(_T["thumb"], _T["index"], _T["middle"]), close_delta=_closing(True, (1, 2, 3, 4))),
-    HandTypeSpec("Prismatic Finger", _pose((0.9, 1.0, 0.9, 0.2, 0.2), *_fingers(0.75, 0.5, 0.3, (0.03, 0.0, -0.03, -0.06))),
+    HandTypeSpec("Prismatic Finger", _pose((0.9, 1.0, 0.0, 0.2, 0.2), *_fingers(0.75, 0.5, 0.3, (0.03, 0.0, -0.03, -0.06))),
                  grip="tips", contacts=(_T["thumb"], _T["index"], _T["middle"], _T["ring"], _T["little"]),
                  close_delta=_closing(True, (1, 2, 3, 4))),
-    HandTypeSpec("Tip Pinch", _pose((0.7, 1.0, 0.95, 0.3, 0.5), (0.0, 0.8, 0.95, 0.65), (0.0, 0.5, 0.6, 0.4),
+    HandTypeSpec("Tip Pinch", _pose((0.7, 1.0, 0.0, 0.3, 0.5), (0.0, 0.8, 0.95, 0.65), (0.0, 0.5, 0.6, 0.4),
                                     (-0.03, 0.55, 0.65, 0.4), (-0.06, 0.6, 0.7, 0.4)),
                  grip="tips", contacts=(_T["thumb"], _T["index"]), close_delta=_closing(True, (1,))),
-    HandTypeSpec("Pincer", _pose((0.7, 1.0, 0.9, 0.2, 0.1), (0.0, 0.7, 0.6, 0.1), *CURLED[:3]),
+    HandTypeSpec("Pincer", _pose((0.7, 1.0, 0.0, 0.2, 0.1), (0.0, 0.7, 0.6, 0.1), *CURLED[:3]),
                  grip="tips", contacts=(_T["thumb"], _T["index"]), close_delta=_closing(True, (1,))),
-    HandTypeSpec("Precision Disc", _pose((1.1, 1.0, 0.8, 0.2, 0.3), *_fingers(0.5, 0.7, 0.4, (0.2, 0.05, -0.12, -0.28))),
+    HandTypeSpec("Precision Disc", _pose((1.1, 1.0, 0.0, 0.2, 0.3), *_fingers(0.5, 0.7, 0.4, (0.2, 0.05, -0.12, -0.28))),
                  grip="tips", contacts=(_T["thumb"], _T["index"], _T["middle"], _T["ring"], _T["little"]),
                  close_delta=_closing(True, (1, 2, 3, 4))),
-    HandTypeSpec("Tripod", _pose((0.8, 1.0, 0.9, 0.3, 0.4), (0.05, 0.7, 0.8, 0.5), (-0.02, 0.75, 0.85, 0.5),
+    HandTypeSpec("Tripod", _pose((0.8, 1.0, 0.0, 0.3, 0.4), (0.05, 0.7, 0.8, 0.5), (-0.02, 0.75, 0.85, 0.5),
                                  (0.0, 0.9, 1.1, 0.6), (0.0, 0.95, 1.15, 0.6)),
                  grip="tips", contacts=(_T["thumb"], _T["index"], _T["middle"]), close_delta=_closing(True, (1, 2))),
-    HandTypeSpec("Quadpod", _pose((0.8, 1.0, 0.9, 0.3, 0.4), (0.06, 0.7, 0.8, 0.5), (0.0, 0.75, 0.85, 0.5),
+    HandTypeSpec("Quadpod", _pose((0.8, 1.0, 0.0, 0.3, 0.4), (0.06, 0.7, 0.8, 0.5), (0.0, 0.75, 0.85, 0.5),
                                   (-0.05, 0.7, 0.8, 0.5), (0.0, 0.95, 1.15, 0.6)),
                  grip="tips", contacts=(_T["thumb"], _T["index"], _T["middle"], _T["ring"]), close_delta=_closing(True, (1, 2, 3))),
     # Control types (dynamic).
-    HandTypeSpec("Dynamic Tripod", _pose((0.8, 1.0, 0.9, 0.3, 0.4), (0.05, 0.7, 0.8, 0.5), (-0.02, 0.75, 0.85, 0.5),
+    HandTypeSpec("Dynamic Tripod", _pose((0.8, 1.0, 0.0, 0.3, 0.4), (0.05, 0.7, 0.8, 0.5), (-0.02, 0.75, 0.85, 0.5),
                                          (0.0, 0.9, 1.1, 0.6), (0.0, 0.95, 1.15, 0.6)),
                  grip="tips", contacts=(_T["thumb"], _T["index"], _T["middle"]), close_delta=_closing(True, (1, 2)),
                  osc=_osc(thumb_mcp=0.12, thumb_ip=0.1, index_pip=0.12, middle_pip=0.1, thumb_roll=0.1),
                  freq_hz=1.2, wrist_roll=0.45),
-    HandTypeSpec("Poking", _pose((0.35, 0.9, 1.2, 0.5, 0.6), (0.0, 0.15, 0.1, 0.05), *FIST_FINGERS[1:]),
+    HandTypeSpec("Poking", _pose((0.35, 0.9, 0.0, 0.5, 0.6), (0.0, 0.15, 0.1, 0.05), *FIST_FINGERS[1:]),
                  grip="point", contacts=(_T["index"],), osc=_osc(index_mcp=0.12, index_pip=0.08), osc_shape="pulse",
                  freq_hz=2.0, wrist_push=0.014),
-    HandTypeSpec("Spray", _pose((0.55, 1.0, 1.15, 0.45, 0.5), (0.0, 0.55, 0.95, 0.5), *_fingers(0.9, 1.3, 0.8, (0.0, -0.03, -0.08))),
+    HandTypeSpec("Spray", _pose((0.55, 1.0, 0.0, 0.45, 0.5), (0.0, 0.55, 0.95, 0.5), *_fingers(0.9, 1.3, 0.8, (0.0, -0.03, -0.08))),
                  grip="wrap", wrap=(2, 3, 4), osc=_osc(index_mcp=0.2, index_pip=0.45, index_dip=0.2), osc_shape="pulse",
                  freq_hz=1.6),
-    HandTypeSpec("Bend Index Finger", _pose((0.5, 0.7, 0.9, 0.3, 0.3), (0.0, 0.45, 0.5, 0.35), *[(0.0, 0.9, 1.1, 0.6)] * 3),
+    HandTypeSpec("Bend Index Finger", _pose((0.5, 0.7, 0.0, 0.3, 0.3), (0.0, 0.45, 0.5, 0.35), *[(0.0, 0.9, 1.1, 0.6)] * 3),
                  grip="point", contacts=(_T["index"],), osc=_osc(index_mcp=0.35, index_pip=0.3, index_dip=0.15), osc_shape="pulse",
                  freq_hz=1.3, wrist_push=0.004),
-    HandTypeSpec("Extended Index Curl", _pose((0.4, 0.9, 1.1, 0.4, 0.5), (0.0, 0.25, 0.15, 0.1), *CURLED[1:]),
+    HandTypeSpec("Extended Index Curl", _pose((0.4, 0.9, 0.0, 0.4, 0.5), (0.0, 0.25, 0.15, 0.1), *CURLED[1:]),
                  grip="point", contacts=(_T["index"],), osc=_osc(index_mcp=0.45, index_pip=0.85, index_dip=0.5), osc_shape="pulse",
                  freq_hz=1.0),
     HandTypeSpec("Dynamic Flatten", _pose((0.6, 0.1, 0.0, 0.0, 0.0), *_fingers(-0.05, 0.02, 0.02, (0.06, 0.01, -0.04, -0.1))),
                  grip="palm", osc=_osc(fingers_flex=0.05), freq_hz=1.0, wrist_push=0.004),
-    HandTypeSpec("Hand Clench", _pose((0.55, 1.0, 1.15, 0.4, 0.45), *_fingers(0.75, 1.0, 0.6, (0.03, 0.0, -0.03, -0.08))),
+    HandTypeSpec("Hand Clench", _pose((0.55, 1.0, 0.0, 0.4, 0.45), *_fingers(0.75, 1.0, 0.6, (0.03, 0.0, -0.03, -0.08))),
                  grip="wrap", wrap=(1, 2, 3, 4), osc=_osc(fingers_flex=0.3, thumb_mcp=0.25, thumb_ip=0.2), osc_shape="pulse",
                  freq_hz=1.1),
 )
@@ -246,11 +246,16 @@ def _fit_aperture(sp: HandTypeSpec, shape: HandShape, pose: np.ndarray, target: 
             return float(np.linalg.norm(j[0] - j[1:].mean(axis=0)))
         return float(np.max(np.linalg.norm(j[:, None] - j[None], axis=-1)))
 
-    lo, hi = -1.6, 1.6  # spread decreases with s
-    if spread(lo) <= target:
-        return clip_pose(pose + lo * sp.close_delta)
-    if spread(hi) >= target:
-        return clip_pose(pose + hi * sp.close_delta)
+    # The spread shrinks as s grows, until the contacts meet; take the first crossing from
+    # the open side, then refine it by bisection.
+    grid = np.linspace(-1.6, 1.6, 33)
+    values = [spread(s) for s in grid]
+    if values[0] <= target:
+        return clip_pose(pose + grid[0] * sp.close_delta)
+    k = next((i for i, v in enumerate(values) if v <= target), None)
+    if k is None:  # cannot close that far: the tightest closure
+        return clip_pose(pose + grid[int(np.argmin(values))] * sp.close_delta)
+    lo, hi = grid[k - 1], grid[k]
     for _ in range(14):
         mid = 0.5 * (lo + hi)
         if spread(mid) > target:

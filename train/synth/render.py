@@ -117,6 +117,12 @@ def wall_texture(rng: np.random.Generator) -> np.ndarray:
     return img
 
 
+FINGER_GROUPS = tuple(
+    (g, fi, gi) for fi in range(5)
+    for gi, g in enumerate(((0, 1, 2) if fi == 0 else (1 + 4 * fi, 2 + 4 * fi), tuple(range(2 + 4 * fi, 5 + 4 * fi)))))
+TIPS = (4, 8, 12, 16, 20)
+
+
 class SequenceRenderer:
     """Renders the frames of one SequenceSim at (width, height) with intrinsics K (3, 3)."""
 
@@ -129,62 +135,82 @@ class SequenceRenderer:
         d = np.array([rng.uniform(-0.8, 0.8), rng.uniform(-0.6, 0.8), 1.0])
         self.light = Lighting(direction=d / np.linalg.norm(d), ambient=rng.uniform(0.38, 0.55), diffuse=rng.uniform(0.5, 0.72),
                               tint=np.array([rng.uniform(0.92, 1.08), 1.0, rng.uniform(0.88, 1.08)]), shadow=rng.uniform(0.3, 0.5))
-        exposure = rng.uniform(0.82, 1.12)
-        self.exposure = exposure
-        gain = (self.light.tint * exposure * (self.light.ambient + self.light.diffuse * 0.8)).astype(np.float32)
+        self.exposure = rng.uniform(0.82, 1.12)
+        L = self.light
+        self._Ld = tuple(float(v) for v in L.direction)
+        self._amb = tuple(float(v) for v in L.tint * self.exposure * L.ambient)
+        self._dif = tuple(float(v) for v in L.tint * self.exposure * L.diffuse)
+        gain = (L.tint * self.exposure * (L.ambient + L.diffuse * 0.8)).astype(np.float32)
         self.table = (table_texture(texture_rng).astype(np.float32) * gain).clip(0, 255).astype(np.uint8)
-        self.wall = (wall_texture(texture_rng).astype(np.float32) * gain * 0.9).clip(0, 255).astype(np.uint8)
+        wall = wall_texture(texture_rng).astype(np.float32) * gain * 0.9
         self.table_far = float(texture_rng.uniform(0.42, 0.7))
         self.blur_sigma = float(rng.choice([0.0, 0.0, rng.uniform(0.4, 1.1)])) * self.scale
         self.noise_std = float(rng.uniform(1.0, 4.0))
+        # The background is drawn at half resolution (it is out of focus anyway) and upscaled.
+        self.bw, self.bh = max(16, self.w // 2), max(16, self.h // 2)
+        self.bK = self.K.copy()
+        self.bK[0] *= self.bw / self.w
+        self.bK[1] *= self.bh / self.h
+        # A wall behind the table: a vertical gradient of the wall texture's mean colour.
+        col = wall.reshape(-1, 3).mean(0)
+        grad = np.linspace(1.05, 0.85, self.bh, dtype=np.float32)[:, None, None] * col[None, None]
+        yy, xx = np.mgrid[0:self.bh, 0:self.bw].astype(np.float32)
+        r2 = ((xx - self.bw / 2) / (self.bw / 2)) ** 2 + ((yy - self.bh / 2) / (self.bh / 2)) ** 2
+        self.vignette_k = float(rng.uniform(0.08, 0.25))
+        vig = (1.0 - self.vignette_k * r2 / 2.0).astype(np.float32)
+        self.wall_img = (grad * vig[..., None]).clip(0, 255).astype(np.uint8)
+        self.vignette_small = np.repeat((vig * 255).clip(0, 255).astype(np.uint8)[..., None], 3, axis=2)
         noise = rng.normal(0, self.noise_std, (self.h + 16, self.w + 16, 3))
         self.noise_pos = noise.clip(0, 255).astype(np.uint8)
         self.noise_neg = (-noise).clip(0, 255).astype(np.uint8)
-        yy, xx = np.mgrid[0:self.h, 0:self.w].astype(np.float32)
-        r2 = ((xx - self.w / 2) / (self.w / 2)) ** 2 + ((yy - self.h / 2) / (self.h / 2)) ** 2
-        vig = 1.0 - rng.uniform(0.08, 0.25) * r2 / 2.0
-        self.vignette = np.repeat((vig * 255).clip(0, 255).astype(np.uint8)[..., None], 3, axis=2)
         self.rng_frame = np.random.default_rng(rng.integers(2 ** 63))
         self.motion_blur = rng.random() < 0.7
         self._prev_tips: dict[int, np.ndarray] = {}
+        self._small = np.zeros((self.bh, self.bw, 3), np.uint8)
 
     # ------------------------------------------------------------ geometry
     def to_cam(self, f: int, pts_w: np.ndarray) -> np.ndarray:
         cam = self.sim.camera
         return (pts_w - cam.centre[f]) @ cam.rot_wc[f]
 
-    def project(self, pc: np.ndarray) -> np.ndarray:
+    def project(self, pc: np.ndarray, K: np.ndarray | None = None) -> np.ndarray:
+        K = self.K if K is None else K
         z = np.maximum(pc[..., 2:3], 1e-6)
         uv = pc[..., :2] / z
-        return np.stack([uv[..., 0] * self.K[0, 0] + self.K[0, 2], uv[..., 1] * self.K[1, 1] + self.K[1, 2]], axis=-1)
+        return uv * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
 
-    def _plane_homography(self, f: int, origin, ax_u, ax_v, tex_w, tex_h, size_u, size_v) -> np.ndarray:
+    def _plane_homography(self, f: int, K, origin, ax_u, ax_v, tex_w, tex_h, size_u, size_v) -> np.ndarray:
         """Homography texture pixel -> image pixel for a world plane origin + a*ax_u + b*ax_v."""
         cam = self.sim.camera
         Rcw = cam.rot_wc[f].T
         t = -Rcw @ cam.centre[f]
         A = np.array([[size_u / tex_w, 0, 0], [0, size_v / tex_h, 0], [0, 0, 1.0]])
         M = np.stack([Rcw @ ax_u, Rcw @ ax_v, Rcw @ origin + t], axis=1)
-        return self.K @ M @ A
+        return K @ M @ A
 
-    def shade(self, albedo, normal_w: np.ndarray, shiny: float = 0.0, view_w: np.ndarray | None = None) -> tuple:
-        L = self.light
-        n = normal_w / max(np.linalg.norm(normal_w), 1e-9)
-        lam = max(0.0, float(n @ L.direction))
-        c = np.asarray(albedo, np.float64) * L.tint * self.exposure * (L.ambient + L.diffuse * lam)
-        if shiny and view_w is not None:
-            r = 2 * (n @ L.direction) * n - L.direction
-            spec = max(0.0, float(r @ view_w)) ** 24
-            c = c + 255 * shiny * spec
-        return tuple(float(v) for v in np.clip(c, 0, 255))
+    def shade(self, albedo, n, shiny: float = 0.0, view=None) -> tuple:
+        """Lambert (+ a Phong highlight) colour of albedo (RGB) with world normal n."""
+        nx, ny, nz = float(n[0]), float(n[1]), float(n[2])
+        nn = (nx * nx + ny * ny + nz * nz) ** 0.5 or 1.0
+        lx, ly, lz = self._Ld
+        d = (nx * lx + ny * ly + nz * lz) / nn
+        lam = d if d > 0 else 0.0
+        a, k = self._amb, self._dif
+        spec = 0.0
+        if shiny and view is not None:
+            rx, ry, rz = 2 * d * nx / nn - lx, 2 * d * ny / nn - ly, 2 * d * nz / nn - lz
+            sv = rx * view[0] + ry * view[1] + rz * view[2]
+            spec = 255.0 * shiny * sv ** 24 if sv > 0 else 0.0
+        return tuple(min(255.0, albedo[c] * (a[c] + k[c] * lam) + spec) for c in range(3))
 
     # ------------------------------------------------------------ frame
     def render(self, f: int, hands_only: bool = False) -> np.ndarray:
         """Frame f as (h, w, 3) uint8 RGB. hands_only: the hands on black (for checks)."""
-        img = np.zeros((self.h, self.w, 3), np.uint8)
-        if not hands_only:
-            self._background(f, img)
-        prims = []  # (depth, kind, payload)
+        if hands_only:
+            img = np.zeros((self.h, self.w, 3), np.uint8)
+        else:
+            img = self._background(f)
+        prims = []  # (depth, draw)
         cam_w = self.sim.camera.centre[f]
         if not hands_only:
             prims += self._object_prims(f, cam_w)
@@ -201,17 +227,17 @@ class SequenceRenderer:
         self._effects(f, img)
         return img
 
-    def _background(self, f: int, img: np.ndarray) -> None:
+    def _background(self, f: int) -> np.ndarray:
+        small = self._small
+        small[:] = self.wall_img
         far = self.table_far
-        Hw = self._plane_homography(f, np.array([TABLE_X[0], far, 0.9]), np.array([1.0, 0, 0]), np.array([0, 0, -1.0]),
-                                    self.wall.shape[1], self.wall.shape[0], TABLE_X[1] - TABLE_X[0], 0.9)
-        cv2.warpPerspective(self.wall, Hw, (self.w, self.h), dst=img, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        Ht = self._plane_homography(f, np.array([TABLE_X[0], far, 0.0]), np.array([1.0, 0, 0]), np.array([0, -1.0, 0]),
+        Ht = self._plane_homography(f, self.bK, np.array([TABLE_X[0], far, 0.0]), np.array([1.0, 0, 0]), np.array([0, -1.0, 0]),
                                     TEX_W, TEX_H, TABLE_X[1] - TABLE_X[0], far - TABLE_Y[0])
-        cv2.warpPerspective(self.table, Ht, (self.w, self.h), dst=img, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
-        # The table's front edge casts a thin dark line where it meets the wall.
-        edge = self.project(self.to_cam(f, np.array([[TABLE_X[0], far, 0.0], [TABLE_X[1], far, 0.0]])))
-        cv2.line(img, _pt(edge[0]), _pt(edge[1]), (40, 35, 30), max(1, int(round(2 * self.scale))), cv2.LINE_AA, SHIFT)
+        cv2.warpPerspective(self.table, Ht, (self.bw, self.bh), dst=small, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
+        edge = self.project(self.to_cam(f, np.array([[TABLE_X[0], far, 0.0], [TABLE_X[1], far, 0.0]])), self.bK)
+        cv2.line(small, _pt(edge[0]), _pt(edge[1]), (40, 35, 30), 1, cv2.LINE_AA, SHIFT)
+        cv2.multiply(small, self.vignette_small, dst=small, scale=1.0 / 255.0)
+        return cv2.resize(small, (self.w, self.h), interpolation=cv2.INTER_LINEAR)
 
     # ------------------------------------------------------------ objects
     def _part_pose(self, f: int, part: Part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -234,7 +260,7 @@ class SequenceRenderer:
                 axis = R @ (part.axis if part.axis is not None else np.array([0, 0, 1.0]))
                 r = part.dims[0] * s[0]
                 hh = part.dims[1] * (s[2] if part.axis is None else s[0])
-                prims.append((depth, _bind(self._draw_cylinder, f, part, c, axis, r, hh, R, cam_w)))
+                prims.append((depth, _bind(self._draw_cylinder, f, part, c, axis, r, hh, cam_w)))
             elif part.kind == "box":
                 prims.append((depth, _bind(self._draw_box, f, part, c, R, np.asarray(part.dims) * s, cam_w)))
             elif part.kind == "sphere":
@@ -243,8 +269,8 @@ class SequenceRenderer:
                 prims.append((depth + 0.002, _bind(self._draw_handle, f, part, c, R, cam_w)))
         return prims
 
-    def _draw_cylinder(self, img, f, part: Part, c, axis, r, hh, R, cam_w):
-        n = 22
+    def _draw_cylinder(self, img, f, part: Part, c, axis, r, hh, cam_w):
+        n = 16
         e1 = np.cross(axis, [0.0, 0.0, 1.0] if abs(axis[2]) < 0.9 else [1.0, 0.0, 0.0])
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(axis, e1)
@@ -261,47 +287,41 @@ class SequenceRenderer:
         hull = cv2.convexHull(_fix(uv))
         cv2.fillConvexPoly(img, hull, dark, cv2.LINE_AA, SHIFT)
         view = cam_w - c
-        view /= np.linalg.norm(view)
+        view = view / np.linalg.norm(view)
         bands = [(0.0, 1.0, part.colour)]
         if part.stripe is not None:
             z0, z1, col = part.stripe
             a, b = z0 / (2 * hh), z1 / (2 * hh)
             bands = [(0.0, a, part.colour), (a, b, col), (b, 1.0, part.colour)]
-        for k in range(n):
+        mids = ring + np.roll(ring, -1, axis=0)
+        facing = ((cam_w - (c + r * mids / 2)) * mids).sum(1) > 0
+        fixed = [(_fix(ub + a * (ut - ub)).reshape(-1, 2), _fix(ub + b * (ut - ub)).reshape(-1, 2), col) for a, b, col in bands]
+        for k in np.nonzero(facing)[0]:
             k2 = (k + 1) % n
-            nrm = ring[k] + ring[k2]
-            mid = c + r * nrm / 2
-            if nrm @ (cam_w - mid) <= 0:
-                continue
-            for a, b, col in bands:
-                pa0, pa1 = ub[k] + a * (ut[k] - ub[k]), ub[k2] + a * (ut[k2] - ub[k2])
-                pb0, pb1 = ub[k] + b * (ut[k] - ub[k]), ub[k2] + b * (ut[k2] - ub[k2])
-                quad = _fix(np.array([pa0, pa1, pb1, pb0]))
-                cv2.fillConvexPoly(img, quad, self.shade(col, nrm, part.shiny, view), cv2.LINE_8, SHIFT)
+            for pa, pb, col in fixed:
+                quad = np.array([pa[k], pa[k2], pb[k2], pb[k]], np.int32)
+                cv2.fillConvexPoly(img, quad, self.shade(col, mids[k], part.shiny, view), cv2.LINE_8, SHIFT)
         for sign, ring_uv in ((1.0, ut), (-1.0, ub)):
             capc = c + sign * hh * axis
             if (sign * axis) @ (cam_w - capc) > 0:
                 col = self.shade(part.colour, sign * axis, part.shiny, view)
                 cv2.fillConvexPoly(img, _fix(ring_uv), col, cv2.LINE_AA, SHIFT)
-                if part.movable or part.kind == "cylinder" and r > 0.03:
+                if part.movable or r > 0.03:
                     inner = ring_uv * 0.8 + ring_uv.mean(0) * 0.2
                     cv2.polylines(img, [_fix(inner)], True, tuple(v * 0.85 for v in col), 1, cv2.LINE_AA, SHIFT)
         cv2.polylines(img, [hull], True, tuple(v * 0.6 for v in dark), 1, cv2.LINE_AA, SHIFT)
 
     def _draw_box(self, img, f, part: Part, c, R, half, cam_w):
-        signs = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1], [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]], float)
-        corners = c + (signs * half) @ R.T
+        corners = c + (BOX_SIGNS * half) @ R.T
         pc = self.to_cam(f, corners)
         if pc[:, 2].min() < 0.02:
             return
         uv = self.project(pc)
-        faces = [((0, 1, 2, 3), -2), ((4, 5, 6, 7), 2), ((0, 1, 5, 4), -1), ((3, 2, 6, 7), 1), ((0, 3, 7, 4), -0.5), ((1, 2, 6, 5), 0.5)]
         view = cam_w - c
-        view /= np.linalg.norm(view)
+        view = view / np.linalg.norm(view)
         flat = half[2] < min(half[0], half[1])
-        for idx, ax in faces:
-            axis_i = {2: 2, 1: 1, 0.5: 0}[abs(ax)]
-            nrm = R[:, axis_i] * np.sign(ax)
+        for idx, axis_i, sign in BOX_FACES:
+            nrm = R[:, axis_i] * sign
             fc = corners[list(idx)].mean(0)
             if nrm @ (cam_w - fc) <= 0:
                 continue
@@ -310,7 +330,7 @@ class SequenceRenderer:
             cv2.fillConvexPoly(img, _fix(poly), col, cv2.LINE_AA, SHIFT)
             if part.stripe is not None:
                 s0, s1, scol = part.stripe
-                if flat and axis_i == 2 and ax > 0:  # a print on the top face
+                if flat and axis_i == 2 and sign > 0:  # a print on the top face
                     q = _inset(poly, s0, s1, s0, s1)
                 elif not flat and axis_i != 2:  # a band around the sides
                     q = _band(poly, s0, s1)
@@ -327,79 +347,85 @@ class SequenceRenderer:
         u = self.project(pc[None])[0]
         rad = self.K[0, 0] * r / pc[2]
         L = self.light.direction
-        Lc = L @ self.sim.camera.rot_wc[f]  # light direction in camera axes
-        off = np.array([Lc[0], Lc[1]])
+        Rwc = self.sim.camera.rot_wc[f]
+        off = (L @ Rwc)[:2]  # light direction in camera axes
+        view = (cam_w - c) / np.linalg.norm(cam_w - c)
         steps = 6
         for i in range(steps + 1):
             t = i / steps
             nrm_cam = np.array([off[0] * t, off[1] * t, -np.sqrt(max(0.0, 1 - t * t * (off @ off)))])
-            nrm_w = self.sim.camera.rot_wc[f] @ nrm_cam
-            col = self.shade(part.colour, nrm_w if i else -L * 0.2 + nrm_w, part.shiny * (i == steps), (cam_w - c) / np.linalg.norm(cam_w - c))
-            cc = u + off * rad * 0.55 * t
-            cv2.circle(img, _pt(cc), int(round(rad * (1 - 0.8 * t) * ONE)), col, -1, cv2.LINE_AA, SHIFT)
+            nrm_w = Rwc @ nrm_cam
+            col = self.shade(part.colour, nrm_w if i else -L * 0.2 + nrm_w, part.shiny * (i == steps), view)
+            cv2.circle(img, _pt(u + off * rad * 0.55 * t), int(round(rad * (1 - 0.8 * t) * ONE)), col, -1, cv2.LINE_AA, SHIFT)
 
     def _draw_handle(self, img, f, part: Part, c, R, cam_w):
         arc, tube = part.dims
-        th = np.linspace(-np.pi / 2, np.pi / 2, 12)
+        th = np.linspace(-np.pi / 2, np.pi / 2, 10)
         pts = c + arc * (np.cos(th)[:, None] * R[:, 0] * 0.9 + np.sin(th)[:, None] * R[:, 2])
         pc = self.to_cam(f, pts)
         if pc[:, 2].min() < 0.03:
             return
-        uv = self.project(pc)
+        uv = _fix(self.project(pc))
         thick = max(1, int(round(2 * self.K[0, 0] * tube / pc[:, 2].mean())))
         col = self.shade(part.colour, R[:, 0], part.shiny, (cam_w - c) / np.linalg.norm(cam_w - c))
-        cv2.polylines(img, [_fix(uv)], False, tuple(v * 0.6 for v in col), thick + 2, cv2.LINE_AA, SHIFT)
-        cv2.polylines(img, [_fix(uv)], False, col, thick, cv2.LINE_AA, SHIFT)
+        cv2.polylines(img, [uv], False, tuple(v * 0.6 for v in col), thick + 2, cv2.LINE_AA, SHIFT)
+        cv2.polylines(img, [uv], False, col, thick, cv2.LINE_AA, SHIFT)
 
     def _shadows(self, f: int, img: np.ndarray) -> None:
         """Soft shadows of the object and hands on the table along the light direction."""
         L = self.light.direction
-        pts_sets = []
-        o = self.sim.obj
-        for part in o.inst.parts:
+        polys, lines = [], []
+        for part in self.sim.obj.inst.parts:
             R, c, s = self._part_pose(f, part)
             ext = max(part.dims[:2]) if part.kind != "sphere" else part.dims[0]
-            pts_sets.append((c + np.array([[dx, dy, dz] for dx in (-ext, ext) for dy in (-ext, ext) for dz in (-part.dims[-1] if part.kind == "cylinder" else 0, 0)]), 0))
-        hand_pts = []
-        for h in self.sim.hands:
-            if h.present:
-                hand_pts.append(h.joints_w[f])
-        mask = np.zeros((self.h, self.w), np.uint8)
-        for pts, _ in pts_sets:
+            pts = c + SHADOW_BOX * np.array([ext, ext, part.dims[-1] if part.kind == "cylinder" else 0.0])
             if pts[:, 2].min() > 0.25:
                 continue
+            polys.append((pts, 200))
+        for h in self.sim.hands:
+            if not h.present:
+                continue
+            j = h.joints_w[f]
+            hgt = float(j[:, 2].mean())
+            if hgt < 0.3:
+                lines.append((j, int(200 * max(0.2, 1 - hgt / 0.3))))
+        if not polys and not lines:
+            return
+        shapes = []
+        for pts, strength in polys + lines:
             sh = pts - (pts[:, 2:3] / L[2]) * L
             sh[:, 2] = 0.0
             pc = self.to_cam(f, sh)
             if pc[:, 2].min() < 0.03:
                 continue
-            cv2.fillConvexPoly(mask, cv2.convexHull(_fix(self.project(pc))), 200, cv2.LINE_AA, SHIFT)
-        for j in hand_pts:
-            hgt = float(j[:, 2].mean())
-            if hgt > 0.3:
-                continue
-            sh = j - (j[:, 2:3] / L[2]) * L
-            sh[:, 2] = 0.0
-            pc = self.to_cam(f, sh)
-            if pc[:, 2].min() < 0.03:
-                continue
-            uv = self.project(pc)
-            strength = int(200 * max(0.2, 1 - hgt / 0.3))
-            thick = max(2, int(self.K[0, 0] * 0.016 / pc[:, 2].mean()))
-            for f0 in range(5):
-                chain = [0] + list(range(1 + 4 * f0, 5 + 4 * f0))
-                cv2.polylines(mask, [_fix(uv[chain])], False, strength, thick, cv2.LINE_AA, SHIFT)
-            cv2.fillConvexPoly(mask, cv2.convexHull(_fix(uv[[0, 1, 5, 9, 13, 17]])), strength, cv2.LINE_AA, SHIFT)
-        ys, xs = np.nonzero(mask)
-        if len(ys) == 0:
+            shapes.append((self.project(pc), strength, pts is not None and len(pts) == 21, float(pc[:, 2].mean())))
+        if not shapes:
             return
+        allp = np.concatenate([s[0] for s in shapes])
         k = int(9 * self.scale) | 1
-        pad = 2 * k
-        y0, y1 = max(0, ys.min() - pad), min(self.h, ys.max() + pad + 1)
-        x0, x1 = max(0, xs.min() - pad), min(self.w, xs.max() + pad + 1)
-        m = cv2.GaussianBlur(mask[y0:y1, x0:x1], (k, k), 0).astype(np.float32) * (self.light.shadow / 255.0)
-        roi = img[y0:y1, x0:x1].astype(np.float32)
-        img[y0:y1, x0:x1] = (roi * (1.0 - m[..., None])).astype(np.uint8)
+        pad = 2 * k + int(6 * self.scale)
+        x0, y0 = np.floor(allp.min(0)).astype(int) - pad
+        x1, y1 = np.ceil(allp.max(0)).astype(int) + pad
+        x0, y0, x1, y1 = max(0, x0), max(0, y0), min(self.w, x1), min(self.h, y1)
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            return
+        mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        off = np.array([x0, y0])
+        for uv, strength, is_hand, depth in shapes:
+            uv = uv - off
+            if is_hand:
+                thick = max(2, int(self.K[0, 0] * 0.016 / depth))
+                fx = _fix(uv).reshape(-1, 2)
+                for f0 in range(5):
+                    chain = [0] + list(range(1 + 4 * f0, 5 + 4 * f0))
+                    cv2.polylines(mask, [fx[chain]], False, strength, thick, cv2.LINE_AA, SHIFT)
+                cv2.fillConvexPoly(mask, cv2.convexHull(fx[[0, 1, 5, 9, 13, 17]]), strength, cv2.LINE_AA, SHIFT)
+            else:
+                cv2.fillConvexPoly(mask, cv2.convexHull(_fix(uv)), strength, cv2.LINE_AA, SHIFT)
+        m = cv2.GaussianBlur(mask, (k, k), 0)
+        gain = 255 - (m.astype(np.uint16) * int(self.light.shadow * 255) // 255).astype(np.uint8)
+        roi = img[y0:y1, x0:x1]
+        cv2.multiply(roi, cv2.merge([gain, gain, gain]), dst=roi, scale=1.0 / 255.0)
 
     # ------------------------------------------------------------ hands
     def _hand_prims(self, f: int, hand, cam_w: np.ndarray) -> list:
@@ -412,25 +438,18 @@ class SequenceRenderer:
         z = pc[:, 2]
         fx = self.K[0, 0]
         sgn = -1.0 if hand.left else 1.0
-        skin = np.asarray(hand.skin, np.float64)
-        dorsal_visible = float(R[:, 2] @ (cam_w - j_w[0])) < 0  # palm normal points away from the camera
-        prims = []
+        skin = hand.skin
+        view_dir = cam_w - j_w[0]
+        view_dir = view_dir / np.linalg.norm(view_dir)
+        dorsal_visible = float(R[:, 2] @ view_dir) < 0  # the palm normal points away from the camera
         L = self.light.direction
-        rad_joint = np.zeros(21)
-        rad_joint[0] = 0.02
-        for fi in range(5):
-            for b in range(3):
-                rad_joint[1 + 4 * fi + b + 1] = hand.radii[fi, b]
-            rad_joint[1 + 4 * fi] = hand.radii[fi, 0] * 1.08
+        rad_joint = _joint_radii(hand.radii)
         rad_px = fx * rad_joint / z
-
-        # Light factor per bone from the bone's side facing the light.
-        def tone(normal) -> tuple:
-            return self.shade(skin, normal)
-
-        view_dir = (cam_w - j_w[0]) / np.linalg.norm(cam_w - j_w[0])
-        base_tone = tone(0.7 * view_dir + 0.3 * L)
+        fixed = _fix(uv).reshape(-1, 2)
+        base_tone = self.shade(skin, 0.7 * view_dir + 0.3 * L)
         Lc = (L @ self.sim.camera.rot_wc[f])[:2]
+        light_px = Lc * ONE
+        prims = []
         # Palm and forearm.
         wrist = j_w[0]
         ws = hand.radii[1, 0] / 0.0092
@@ -438,51 +457,44 @@ class SequenceRenderer:
         w_u = wrist - sgn * R[:, 0] * 0.024 * ws + R[:, 1] * 0.004
         palm_w = np.stack([w_u, w_r, j_w[1], j_w[2], j_w[5], j_w[9], j_w[13], j_w[17]])
         palm_c = self.to_cam(f, palm_w)
-        palm_uv = self.project(palm_c)
         palm_col = tuple(min(255.0, v * (1.06 if not dorsal_visible else 1.0)) for v in base_tone)
-        prims.append((float(palm_c[:, 2].mean()) + 0.004, _bind(self._draw_palm, palm_uv, palm_col, uv, rad_px)))
-        # The forearm runs from the wrist toward the shoulder (below and behind the camera),
-        # bent a little toward the hand's own long axis.
-        shoulder = np.array([sgn * 0.2, -0.42, 0.22])
-        to_sh = shoulder - wrist
-        to_sh /= np.linalg.norm(to_sh)
-        fore_dir = 0.65 * to_sh - 0.35 * R[:, 1]
+        knuckle_r = float(rad_px[[5, 9, 13, 17]].mean())
+        prims.append((float(palm_c[:, 2].mean()) + 0.004, _bind(self._draw_palm, _fix(self.project(palm_c)), palm_col, fixed, rad_px, knuckle_r)))
+        elbow_at = np.array([wrist[0] + sgn * 0.07, min(wrist[1] - 0.16, -0.3), max(0.04, wrist[2] - 0.14)])
+        to_el = elbow_at - wrist
+        to_el /= np.linalg.norm(to_el)
+        fore_dir = 0.75 * to_el - 0.25 * R[:, 1]
         fore_dir /= np.linalg.norm(fore_dir)
         elbow = wrist + fore_dir * 0.26
         cuff = wrist + fore_dir * 0.07
-        prims.append((float(self.to_cam(f, ((wrist + elbow) / 2)[None])[0, 2]) + 0.01,
-                      _bind(self._draw_forearm, f, wrist, cuff, elbow, base_tone, hand.sleeve, ws)))
-        # Fingers: proximal and distal groups, each drawn in layers (outline, body, light).
-        for fi in range(5):
-            chain = [1 + 4 * fi + k for k in range(4)]
-            groups = ([chain[0], chain[1]], chain[1:]) if fi > 0 else ([0, chain[0], chain[1]], chain[1:])
-            for gi, g in enumerate(groups):
-                depth = float(z[g].mean())
-                bone_dir = j_w[g[-1]] - j_w[g[0]]
-                side = np.cross(bone_dir, view_dir)
-                side /= max(np.linalg.norm(side), 1e-9)
-                nrm = view_dir * 0.7 + side * float(np.sign(side @ L)) * 0.5
-                col = tone(nrm)
-                light_px = np.array([Lc[0], Lc[1]])
-                nail = dorsal_visible and gi == 1 and fi >= 0
-                thumb_base = fi == 0 and gi == 0
-                prims.append((depth, _bind(self._draw_finger, uv[g], rad_px[g] * (1.25 if thumb_base else 1.0), col, light_px, nail, g[-1] in (4, 8, 12, 16, 20))))
+        # The hand is painted over the forearm where they meet: the arm's depth key never
+        # comes nearer than the palm's.
+        palm_depth = float(palm_c[:, 2].mean())
+        arm_depth = max(float(self.to_cam(f, ((wrist + elbow) / 2)[None])[0, 2]), palm_depth + 0.006)
+        prims.append((arm_depth, _bind(self._draw_forearm, f, wrist + fore_dir * 0.012, cuff, elbow, base_tone, hand.sleeve, ws)))
+        # Fingers: a proximal and a distal group each, drawn in layers (outline, body, light).
+        for g, fi, gi in FINGER_GROUPS:
+            gl = list(g)
+            bone_dir = j_w[gl[-1]] - j_w[gl[0]]
+            side = np.cross(bone_dir, view_dir)
+            side = side / (np.linalg.norm(side) + 1e-9)
+            col = self.shade(skin, view_dir * 0.7 + side * (0.5 if side @ L > 0 else -0.5))
+            rads = rad_px[gl] * (1.25 if fi == 0 and gi == 0 else 1.0)
+            nail = dorsal_visible and gi == 1
+            prims.append((float(z[gl].mean()), _bind(self._draw_finger, fixed[gl], rads, col, light_px, nail)))
         return prims
 
-    def _draw_palm(self, img, palm_uv, col, uv, rad_px):
-        poly = _fix(palm_uv)
+    def _draw_palm(self, img, poly, col, fixed, rad_px, knuckle_r):
         outline = tuple(v * 0.6 for v in col)
-        cv2.fillPoly(img, [poly], outline, cv2.LINE_AA, SHIFT)
-        cv2.polylines(img, [poly], True, outline, max(2, int(rad_px[[5, 9, 13, 17]].mean() * 1.6)), cv2.LINE_AA, SHIFT)
-        cv2.polylines(img, [poly], True, col, max(1, int(rad_px[[5, 9, 13, 17]].mean() * 1.3)), cv2.LINE_AA, SHIFT)
+        cv2.polylines(img, [poly], True, outline, max(2, int(knuckle_r * 1.6)), cv2.LINE_AA, SHIFT)
+        cv2.polylines(img, [poly], True, col, max(1, int(knuckle_r * 1.3)), cv2.LINE_AA, SHIFT)
         cv2.fillPoly(img, [poly], col, cv2.LINE_AA, SHIFT)
-        # Knuckle row, slightly darker.
+        dim = tuple(v * 0.96 for v in col)
         for j in (5, 9, 13, 17):
-            cv2.circle(img, _pt(uv[j]), int(rad_px[j] * ONE), tuple(v * 0.96 for v in col), -1, cv2.LINE_AA, SHIFT)
+            cv2.circle(img, (int(fixed[j, 0]), int(fixed[j, 1])), int(rad_px[j] * ONE), dim, -1, cv2.LINE_AA, SHIFT)
 
     def _draw_forearm(self, img, f, wrist, cuff, elbow, col, sleeve, ws):
-        pts = np.stack([wrist, cuff, elbow])
-        pc = self.to_cam(f, pts)
+        pc = self.to_cam(f, np.stack([wrist, cuff, elbow]))
         if pc[0, 2] < 0.03:
             return
         # Clip the arm where it passes behind the image plane.
@@ -492,37 +504,38 @@ class SequenceRenderer:
                 pc[i] = pc[i - 1] + t * (pc[i] - pc[i - 1])
                 pc[i + 1:] = pc[i]
                 break
-        uv = self.project(pc)
-        fx = self.K[0, 0]
-        r = np.array([0.022, 0.026, 0.031]) * ws
-        rp = fx * r / pc[:, 2]
-        sl = np.asarray(sleeve, np.float64) * self.exposure * (self.light.ambient + self.light.diffuse * 0.6) * self.light.tint
-        sl = tuple(float(v) for v in sl.clip(0, 255))
-        for (a, b, c_) in ((1, 2, sl), (0, 1, col)):
+        uv = _fix(self.project(pc)).reshape(-1, 2)
+        rp = self.K[0, 0] * np.array([0.021, 0.024, 0.028]) * ws / pc[:, 2]
+        sl = tuple(min(255.0, sleeve[c] * (self._amb[c] + self._dif[c] * 0.6)) for c in range(3))
+        for a, b, c_ in ((1, 2, sl), (0, 1, col)):
             thick = int(max(2, rp[a] + rp[b]))
-            cv2.line(img, _pt(uv[a]), _pt(uv[b]), tuple(v * 0.6 for v in c_), thick + 2, cv2.LINE_AA, SHIFT)
-            cv2.line(img, _pt(uv[a]), _pt(uv[b]), c_, thick, cv2.LINE_AA, SHIFT)
-        cv2.circle(img, _pt(uv[1]), int(rp[1] * 1.05 * ONE), sl, -1, cv2.LINE_AA, SHIFT)
+            pa, pb = (int(uv[a, 0]), int(uv[a, 1])), (int(uv[b, 0]), int(uv[b, 1]))
+            cv2.line(img, pa, pb, tuple(v * 0.6 for v in c_), thick + 2, cv2.LINE_AA, SHIFT)
+            cv2.line(img, pa, pb, c_, thick, cv2.LINE_AA, SHIFT)
 
-    def _draw_finger(self, img, pts, rads, col, light_px, nail, has_tip):
+    def _draw_finger(self, img, pts, rads, col, light_px, nail):
+        """pts (n, 2) fixed-point joint positions, rads (n,) pixel radii; thick lines have round caps."""
         outline = tuple(v * 0.58 for v in col)
         hi = tuple(min(255.0, v * 1.16 + 6) for v in col)
         n = len(pts)
-        for layer, colr, grow in ((0, outline, 1.0 + 1.2 / max(rads.mean(), 1)), (1, col, 1.0), (2, hi, 0.38)):
-            for i in range(n):
-                r = rads[i] * grow
-                c = pts[i] + (light_px * rads[i] * 0.4 if layer == 2 else 0)
-                cv2.circle(img, _pt(c), max(1, int(r * ONE)), colr, -1, cv2.LINE_AA, SHIFT)
-                if i + 1 < n:
-                    r2 = rads[i + 1] * grow
-                    c2 = pts[i + 1] + (light_px * rads[i + 1] * 0.4 if layer == 2 else 0)
-                    cv2.line(img, _pt(c), _pt(c2), colr, max(1, int(round(r + r2))), cv2.LINE_AA, SHIFT)
-        if nail and has_tip and n >= 2:
-            d = pts[-1] - pts[-2]
-            L = np.linalg.norm(d)
+        seg_r = [(rads[i] + rads[i + 1]) * 0.5 for i in range(n - 1)]
+        P = [(int(p[0]), int(p[1])) for p in pts]
+        grow = 1.0 + 1.2 / max(float(rads.mean()), 1.0)
+        for i in range(n - 1):
+            cv2.line(img, P[i], P[i + 1], outline, max(1, int(round(2 * seg_r[i] * grow))), cv2.LINE_AA, SHIFT)
+        for i in range(n - 1):
+            cv2.line(img, P[i], P[i + 1], col, max(1, int(round(2 * seg_r[i]))), cv2.LINE_AA, SHIFT)
+        for i in range(n - 1):
+            o = light_px * (seg_r[i] * 0.4)
+            a = (int(P[i][0] + o[0]), int(P[i][1] + o[1]))
+            b = (int(P[i + 1][0] + o[0]), int(P[i + 1][1] + o[1]))
+            cv2.line(img, a, b, hi, max(1, int(round(0.75 * seg_r[i]))), cv2.LINE_AA, SHIFT)
+        if nail and n >= 2:
+            d = (pts[-1] - pts[-2]) / ONE
+            L = float(np.hypot(d[0], d[1]))
             if L > 2:
                 ang = float(np.degrees(np.arctan2(d[1], d[0])))
-                c = pts[-1] - d / L * rads[-1] * 0.4
+                c = pts[-1] / ONE - d / L * rads[-1] * 0.4
                 axes = (max(1, int(rads[-1] * 0.75 * ONE)), max(1, int(rads[-1] * 0.55 * ONE)))
                 cv2.ellipse(img, _pt(c), axes, ang, 0, 360, tuple(min(255.0, v * 1.1 + 18) for v in col), -1, cv2.LINE_AA, SHIFT)
 
@@ -532,7 +545,8 @@ class SequenceRenderer:
             for hi, h in enumerate(self.sim.hands):
                 if not h.present:
                     continue
-                tips = self.project(self.to_cam(f, h.joints_w[f][[0, 8, 12]]))
+                allp = self.project(self.to_cam(f, h.joints_w[f]))
+                tips = allp[[0, 8, 12]]
                 prev = self._prev_tips.get(hi)
                 self._prev_tips[hi] = tips
                 if prev is None:
@@ -541,13 +555,14 @@ class SequenceRenderer:
                 speed = float(np.linalg.norm(v))
                 if speed < 2.5 * self.scale:
                     continue
-                L = int(min(speed * 0.6, 12 * self.scale)) | 1
+                L = int(min(speed * 0.4, 8 * self.scale)) | 1
+                if L < 3:
+                    continue
                 k = np.zeros((L, L), np.float32)
                 d = v / speed
                 for t in np.linspace(-0.5, 0.5, L * 2):
                     k[int(round(L // 2 + t * (L - 1) * d[1])), int(round(L // 2 + t * (L - 1) * d[0]))] = 1
                 k /= k.sum()
-                allp = self.project(self.to_cam(f, h.joints_w[f]))
                 pad = int(30 * self.scale)
                 x0, y0 = np.floor(allp.min(0)).astype(int) - pad
                 x1, y1 = np.ceil(allp.max(0)).astype(int) + pad
@@ -556,10 +571,26 @@ class SequenceRenderer:
                     img[y0:y1, x0:x1] = cv2.filter2D(img[y0:y1, x0:x1], -1, k)
         if self.blur_sigma > 0.05:
             cv2.GaussianBlur(img, (0, 0), self.blur_sigma, dst=img)
-        cv2.multiply(img, self.vignette, dst=img, scale=1.0 / 255.0)
         ox, oy = self.rng_frame.integers(0, 16, 2)
         cv2.add(img, self.noise_pos[oy:oy + self.h, ox:ox + self.w], dst=img)
         cv2.subtract(img, self.noise_neg[oy:oy + self.h, ox:ox + self.w], dst=img)
+
+
+BOX_SIGNS = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1], [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]], float)
+# (corner indices, axis, sign); side faces list their corners bottom, bottom, top, top.
+BOX_FACES = (((0, 1, 2, 3), 2, -1.0), ((4, 5, 6, 7), 2, 1.0), ((0, 1, 5, 4), 1, -1.0), ((3, 2, 6, 7), 1, 1.0),
+             ((0, 3, 7, 4), 0, -1.0), ((1, 2, 6, 5), 0, 1.0))
+SHADOW_BOX = np.array([[dx, dy, dz] for dx in (-1, 1) for dy in (-1, 1) for dz in (-1, 0)], float)
+
+
+def _joint_radii(radii: np.ndarray) -> np.ndarray:
+    """(21,) capsule radius at each joint from the (5, 3) bone radii."""
+    r = np.zeros(21)
+    r[0] = 0.02
+    for fi in range(5):
+        r[1 + 4 * fi] = radii[fi, 0] * 1.08
+        r[2 + 4 * fi:5 + 4 * fi] = radii[fi]
+    return r
 
 
 def _fix(uv: np.ndarray) -> np.ndarray:

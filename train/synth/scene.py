@@ -134,7 +134,7 @@ def choose(rng: np.random.Generator, options) -> str:
 # ---------------------------------------------------------------- camera
 def camera_track(rng: np.random.Generator, subject: Subject, n: int) -> CameraTrack:
     centre0 = np.array([0.02, -0.27, 0.39]) + subject.camera_offset + rng.normal(0, [0.01, 0.01, 0.01])
-    target = np.array([0.0, 0.085, 0.02]) + rng.normal(0, [0.02, 0.015, 0.0])
+    target = np.array([0.0, 0.09, 0.05]) + rng.normal(0, [0.02, 0.015, 0.0])
     z = target - centre0
     z /= np.linalg.norm(z)
     x = np.cross(z, [0.0, 0.0, 1.0])
@@ -164,7 +164,7 @@ def hand_rotation(grip: Grip, target_axis: np.ndarray, approach: np.ndarray, fro
     if kind == "point":
         y = approach * np.cos(0.6) - up * np.sin(0.6)
         return frame_from_axes(y=y, z=-up)
-    # tips / palm / none: palm down, fingers along the approach (or across a lying stick).
+    # tips / palm / none: from above, fingers along the approach (or across a lying stick).
     if from_top:
         if abs(target_axis @ up) < 0.5:  # a lying part: fingers across it
             y = np.cross(up, target_axis)
@@ -172,10 +172,29 @@ def hand_rotation(grip: Grip, target_axis: np.ndarray, approach: np.ndarray, fro
                 y = -y
         else:
             y = approach
+        if kind == "tips":  # the palm faces down and forward: fingertips reach the part from the near side
+            z = -up * np.cos(0.75) + y * np.sin(0.75)
+            return frame_from_axes(z=z, y=y, keep="z")
         R = frame_from_axes(z=-up, y=y)
-        tilt = 0.35 if kind == "tips" else 0.08  # fingers pitch down toward the object
-        return rotation_matrix(R[:, 0], tilt) @ R
+        return rotation_matrix(R[:, 0], 0.08) @ R
     return frame_from_axes(y=up, z=approach)
+
+
+def align_wrist(R: np.ndarray, anchor: np.ndarray, axis: np.ndarray, approach: np.ndarray) -> np.ndarray:
+    """Turn the grip about `axis` (through the grip point) so that the wrist lies on the side
+    the hand comes from: the wrist offset -R @ anchor, seen along axis, points against approach."""
+    axis = axis / np.linalg.norm(axis)
+
+    def flat(v):
+        v = v - (v @ axis) * axis
+        n = np.linalg.norm(v)
+        return v / n if n > 1e-6 else None
+
+    w, a = flat(-R @ anchor), flat(-approach)
+    if w is None or a is None:
+        return R
+    ang = np.arctan2(np.cross(w, a) @ axis, w @ a)
+    return rotation_matrix(axis, ang) @ R
 
 
 @dataclass
@@ -218,7 +237,7 @@ def simulate_sequence(action: ActionSpec, subject: Subject, rng: np.random.Gener
     P = {name: (a, b) for name, a, b in phases}
 
     # Object placement: on the table in front, within view.
-    o_pos = np.array([rng.uniform(-0.07, 0.08), rng.uniform(0.02, 0.12), 0.0])
+    o_pos = np.array([rng.uniform(-0.08, 0.08), rng.uniform(0.0, 0.1), 0.0])
     o_rot = rotation_matrix([0, 0, 1], rng.uniform(-np.pi, np.pi) if obj.kind not in ("mug",) else rng.uniform(-0.6, 0.6))
     if obj.kind == "stick":  # lying pens point mostly across the view
         o_rot = rotation_matrix([0, 0, 1], rng.uniform(-0.5, 0.5))
@@ -260,10 +279,12 @@ def simulate_sequence(action: ActionSpec, subject: Subject, rng: np.random.Gener
     grip_g = noisy(g_spec, size)
     grip_m = noisy(m_spec, size) if m_spec is not g_spec else grip_g
     R_grasp = hand_rotation(grip_g, g_axis, approach, from_top, left=False)
+    turn_axis = g_axis if grip_g.spec.grip == "wrap" else np.array([0.0, 0.0, 1.0])
+    R_grasp = align_wrist(R_grasp, grip_g.anchor, turn_axis, approach)
     # Small per-sequence variation of the grasp orientation about the object axis.
     R_grasp = rotation_matrix(g_axis if grip_g.spec.grip == "wrap" else np.array([0, 0, 1.0]), rng.normal(0, 0.15)) @ R_grasp
     wrist_grasp = g_point - R_grasp @ grip_g.anchor
-    back = (np.array([0, 0, 1.0]) if from_top else -approach) * 0.07 + np.array([0, 0, 0.02])
+    back = (np.array([0, 0, 0.05]) - approach * 0.04) if from_top else (-approach * 0.07 + np.array([0, 0, 0.02]))
 
     relaxed = clip_pose(spec("Relaxed Hand").pose + subject.style + rng.normal(0, 0.04, POSE_DIM))
     open_hand = clip_pose(spec("Open Hand").pose + subject.style + rng.normal(0, 0.04, POSE_DIM))
@@ -426,6 +447,7 @@ def _left_hand(rng, subject, action, obj: ObjectInstance, o_pos, o_rot, P, n_fra
         approach[2] = 0
         approach /= np.linalg.norm(approach)
         R_g = hand_rotation(grip, o_rot @ tgt.axis, approach, False, left=True)
+        R_g = align_wrist(R_g, grip.anchor, o_rot @ tgt.axis, approach)
         w_g = g_point - R_g @ grip.anchor
         pre = w_g - approach * 0.07 + np.array([0, 0, 0.02])
         r0 = max(0, P["reach"][0] - int(rng.integers(0, 8)))
@@ -529,7 +551,7 @@ def _twist(u, t_s, ctx, on: bool):
 def _pour(u, t_s, ctx):
     rng = ctx["rng"]
     n = len(u)
-    lift = np.array([rng.uniform(-0.06, -0.02), rng.uniform(-0.01, 0.03), rng.uniform(0.08, 0.12)])
+    lift = np.array([rng.uniform(-0.06, -0.02), rng.uniform(-0.01, 0.03), rng.uniform(0.04, 0.08)])
     tilt_axis = np.array([0.0, 1.0, 0.0])
     tilt_max = rng.uniform(1.5, 1.9)
     d = np.zeros((n, 3))
@@ -551,9 +573,9 @@ def _drink(u, t_s, ctx):
     d = np.zeros((n, 3))
     ang = np.zeros(n)
     for i, x in enumerate(u):
-        m = min_jerk(x / 0.35) - min_jerk((x - 0.6) / 0.32)
+        m = min_jerk(x / 0.4) - min_jerk((x - 0.55) / 0.4)
         d[i] = m * (mouth - g)
-        ang[i] = 0.9 * (min_jerk((x - 0.2) / 0.2) - min_jerk((x - 0.6) / 0.15))
+        ang[i] = 0.9 * (min_jerk((x - 0.25) / 0.2) - min_jerk((x - 0.55) / 0.15))
     rots = np.stack([rotation_matrix([1.0, 0, 0], -a) for a in ang])
     return d, rots
 
@@ -600,7 +622,7 @@ def _write(u, t_s, ctx):
 def _carry(u, t_s, ctx):
     rng = ctx["rng"]
     n = len(u)
-    lift = np.array([0, 0, rng.uniform(0.08, 0.14)])
+    lift = np.array([0, 0, rng.uniform(0.05, 0.1)])
     move = np.array([rng.uniform(-0.08, 0.06), rng.uniform(-0.04, 0.05), 0.0])
     turn_axis = ctx["hand_rot"][:, 1]
     turn = rng.uniform(-0.5, 0.5)
@@ -616,7 +638,7 @@ def _carry(u, t_s, ctx):
 def _spray(u, t_s, ctx):
     rng = ctx["rng"]
     n = len(u)
-    lift = np.array([rng.uniform(-0.04, 0.02), rng.uniform(0.0, 0.04), rng.uniform(0.09, 0.13)])
+    lift = np.array([rng.uniform(-0.04, 0.02), rng.uniform(-0.02, 0.02), rng.uniform(0.0, 0.04)])
     yaw = rng.uniform(-0.5, 0.5)
     pitch = rng.uniform(0.15, 0.35)
     d = np.zeros((n, 3))

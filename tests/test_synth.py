@@ -1,0 +1,174 @@
+"""fhtp-synth: determinism, the kinematic hand, the hand-type templates, the summary and the CLI."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from data_fixtures import FPHA_ARGS, H2O_ARGS, make_tree
+
+from fhtp.models.taxonomy import load_taxonomy
+from fhtp.train.synth.actions import ACTIONS
+from fhtp.train.synth.cli import main as synth_main
+from fhtp.train.synth.generate import Job, SynthConfig, generate, intrinsics_matrix, simulate
+from fhtp.train.synth.hand import POSE_LIMITS, HandShape, clip_pose, forward_kinematics
+from fhtp.train.synth.poses import SPEC_BY_NAME, TIP, fit_grip, spec
+from fhtp.runtime.skeleton import PARENTS
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def fpha_tree(tmp_path_factory):
+    return make_tree(tmp_path_factory, "fpha", **FPHA_ARGS)
+
+
+def test_same_seed_gives_identical_bytes_whatever_the_number_of_workers(fpha_tree, tmp_path):
+    again = tmp_path / "again"
+    generate(SynthConfig(out=str(again), workers=2, **FPHA_ARGS))
+    a, b = _files(fpha_tree), _files(again)
+    assert a.keys() == b.keys()
+    assert [k for k in a if a[k] != b[k]] == []
+
+
+def test_different_seeds_give_different_data(fpha_tree, tmp_path):
+    other = tmp_path / "other"
+    generate(SynthConfig(out=str(other), **{**FPHA_ARGS, "seed": 1}))
+    a, b = _files(fpha_tree), _files(other)
+    frame = "Video_files/Subject_1/pour_milk/1/color/color_0000.jpeg"
+    skel = "Hand_pose_annotation_v1/Subject_1/pour_milk/1/skeleton.txt"
+    assert a[frame] != b[frame] and a[skel] != b[skel]
+
+
+def test_every_taxonomy_type_has_a_template_and_dynamic_types_move():
+    taxonomy = load_taxonomy()
+    assert sorted(SPEC_BY_NAME) == sorted(taxonomy.names)
+    for t in taxonomy.types:
+        assert spec(t.name).dynamic == t.dynamic, t.name
+        if t.dynamic:
+            assert np.abs(spec(t.name).osc).sum() > 0 or spec(t.name).wrist_push > 0, t.name
+
+
+def test_forward_kinematics_keeps_each_subjects_bone_lengths_for_any_pose():
+    rng = np.random.default_rng(0)
+    shape = HandShape.sample(rng)
+    poses = clip_pose(rng.uniform(POSE_LIMITS[:, 0], POSE_LIMITS[:, 1], size=(50, POSE_LIMITS.shape[0])))
+    joints = forward_kinematics(poses, shape)
+    lengths = np.linalg.norm(joints[:, 1:] - joints[:, list(PARENTS[1:])], axis=-1)  # (50, 20)
+    assert np.allclose(lengths, lengths[0], atol=1e-9)  # pose-independent
+    bigger = forward_kinematics(poses[:1], HandShape(scale=shape.scale * 1.1, bone_factors=shape.bone_factors,
+                                                     base_factors=shape.base_factors))
+    assert np.allclose(np.linalg.norm(bigger[0, 8] - bigger[0, 0]), 1.1 * np.linalg.norm(joints[0, 8] - joints[0, 0]))
+
+
+def test_joint_limits_clamp_every_angle():
+    wild = np.full(POSE_LIMITS.shape[0], 10.0)
+    assert np.allclose(clip_pose(wild), POSE_LIMITS[:, 1])
+    assert np.allclose(clip_pose(-wild), POSE_LIMITS[:, 0])
+
+
+@pytest.mark.parametrize("name,width", [("Tip Pinch", 0.02), ("Tripod", 0.035), ("Tip Pinch", 0.05)])
+def test_tip_grips_open_to_the_objects_width(name, width):
+    shape = HandShape()
+    grip = fit_grip(spec(name), shape, width)
+    j = forward_kinematics(grip.pose, shape)
+    others = j[[TIP["index"]] if name == "Tip Pinch" else [TIP["index"], TIP["middle"]]].mean(0)
+    pad = 2 * shape.radii()[1, 2]
+    assert np.linalg.norm(j[TIP["thumb"]] - others) == pytest.approx(width + pad, abs=1e-3)
+
+
+@pytest.mark.parametrize("radius", [0.025, 0.04])
+def test_wrap_grips_lay_the_fingertips_on_the_cylinder(radius):
+    shape = HandShape()
+    grip = fit_grip(spec("Large Diameter"), shape, radius)
+    j = forward_kinematics(grip.pose, shape)
+    # The object's axis runs along the hand's x axis through the anchor.
+    for tip in (TIP["index"], TIP["middle"], TIP["ring"]):
+        d = np.linalg.norm((j[tip] - grip.anchor)[1:])
+        assert d == pytest.approx(radius + shape.radii()[1, 1], rel=0.3)
+
+
+def test_a_hand_that_leaves_the_view_is_labelled_invisible():
+    cfg = SynthConfig(seed=0)
+    K = intrinsics_matrix(cfg.native, (1920, 1080))
+    drink = [a.name for a in ACTIONS].index("drink_soda_can")
+    from fhtp.train.synth.generate import final_types, visibility
+    seen_invisible = False
+    for i in range(3):
+        sim, _ = simulate(cfg, Job(1, drink, i))
+        types = final_types(sim, visibility(sim, K, (1920, 1080)))["right"]
+        pc = sim.camera.to_camera(sim.hands[1].joints_w)
+        u = K[0, 0] * pc[..., 0] / pc[..., 2] + K[0, 2]
+        v = K[1, 1] * pc[..., 1] / pc[..., 2] + K[1, 2]
+        in_view = ((pc[..., 2] > 0.05) & (u >= 0) & (u < 1920) & (v >= 0) & (v < 1080)).sum(1)
+        for f, t in enumerate(types):
+            if t != "Invisible":
+                assert in_view[f] >= 4
+            elif in_view[f] == 0:
+                seen_invisible = True
+    assert seen_invisible  # drinking takes the hand out of the view
+
+
+def test_summary_counts_match_the_written_labels(fpha_tree):
+    s = json.loads((fpha_tree / "synth_summary.json").read_text())
+    assert s["format"] == "fpha" and s["test_subjects"] == [2]
+    assert s["clips_per_action"]["pour_milk"] == {"train": 2, "test": 2}
+    counted = {}
+    for f in (fpha_tree / "hand_types").rglob("hand_type.txt"):
+        for line in f.read_text().splitlines():
+            rng, name = line.split(" ", 1)
+            a, b = map(int, rng.split("-"))
+            counted[name] = counted.get(name, 0) + b - a + 1
+    assert {k: v["right"] for k, v in s["frames_per_hand_type"].items() if v["right"]} == counted
+    assert sum(counted.values()) == s["frames"]
+    assert "| pour_milk | milk_carton | 2 | 2 |" in (fpha_tree / "synth_summary.md").read_text()
+
+
+def test_frames_are_written_at_the_requested_size(fpha_tree):
+    import cv2
+
+    img = cv2.imread(str(next((fpha_tree / "Video_files").rglob("color_0000.jpeg"))))
+    assert img.shape == (54, 96, 3)
+
+
+def test_h2o_layout_has_the_cam4_files_and_label_lists(tmp_path_factory):
+    root = make_tree(tmp_path_factory, "h2o", **H2O_ARGS)
+    rec = next(root.glob("subject1/*/0/cam4"))
+    assert {p.name for p in rec.iterdir()} >= {"rgb", "hand_pose", "cam_intrinsics.txt", "cam_pose", "action_label"}
+    pose = (rec / "hand_pose" / "000000.txt").read_text().split()
+    assert len(pose) == 128
+    header = (root / "action_labels" / "action_test.txt").read_text().splitlines()[0]
+    assert header == "id path start_act end_act start_frame end_frame"
+    assert all(line.startswith(tuple("0123456789")) and "subject4/" in line
+               for line in (root / "action_labels" / "action_test.txt").read_text().splitlines()[1:])
+
+
+def test_cli_writes_a_tree_and_reports_throughput(tmp_path):
+    out = tmp_path / "cli"
+    r = CliRunner().invoke(synth_main, ["--format", "fpha", "--out", str(out), "--subjects", "2", "--sequences-per-action", "1",
+                                        "--frame-size", "64x36", "--actions", "pour_milk", "--duration-scale", "0.15", "--quiet"])
+    assert r.exit_code == 0, r.output
+    assert (out / "data_split_action_recognition.txt").is_file() and not (tmp_path / "cli.partial").exists()
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--frame-size", "big"], "expected WIDTHxHEIGHT"),
+    (["--subjects", "1"], "need at least 2"),
+    (["--actions", "juggle"], "unknown action 'juggle'"),
+])
+def test_cli_rejects_bad_options_with_one_line(tmp_path, args, message):
+    r = CliRunner().invoke(synth_main, ["--format", "fpha", "--out", str(tmp_path / "x"), *args])
+    assert r.exit_code != 0
+    assert message in r.output and "Traceback" not in r.output
+
+
+def test_cli_refuses_to_overwrite_a_non_empty_folder(tmp_path):
+    (tmp_path / "keep.txt").write_text("mine")
+    r = CliRunner().invoke(synth_main, ["--format", "fpha", "--out", str(tmp_path), "--subjects", "2"])
+    assert r.exit_code != 0 and "not empty" in r.output
+    assert (tmp_path / "keep.txt").read_text() == "mine"

@@ -38,8 +38,12 @@ class FHTP(nn.Module):
         self.cfg = cfg
         d, J, T, Hn = cfg.d_model, cfg.num_joints, cfg.num_hand_types, cfg.num_typed_hands
 
-        self.register_buffer("input_mean", torch.tensor(cfg.input_mean).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("input_std", torch.tensor(cfg.input_std).view(1, 3, 1, 1), persistent=False)
+        # One value for all channels (HTT's 0.5 / 1.0) is kept as a scalar: the same numbers, but an
+        # exported graph then normalises with scalar ops, which stay fast when ONNX Runtime moves
+        # the INT8 encoder to channels-last (a per-channel (1, 3, 1, 1) broadcast there costs ~10 ms).
+        for name, values in (("input_mean", cfg.input_mean), ("input_std", cfg.input_std)):
+            t = torch.tensor(values[0]) if len(set(values)) == 1 else torch.tensor(values).view(1, 3, 1, 1)
+            self.register_buffer(name, t, persistent=False)
         self.encoder = FrameEncoder(cfg)
 
         self.local_transformer = TransformerEncoder(d, cfg.num_heads, cfg.ff_dim, cfg.local_layers,

@@ -201,7 +201,8 @@ def load_h2o(root: str | Path, split: str, labels: H2OLabels | None = None, hand
         valid = np.zeros((T, 2), bool)
         for i, f in enumerate(range(seg.start, seg.end + 1)):
             joints[i], valid[i] = read_hand_pose(folder / "hand_pose" / f"{f:06d}.txt")
-        gaps.add("with a hand flagged not annotated", str(folder / "hand_pose"), int((~valid).any(axis=1).sum()))
+        # H2O flags hands it did not annotate: masked and counted, no warning (its own convention).
+        gaps.add("with a hand flagged not annotated", str(folder / "hand_pose"), int((~valid).any(axis=1).sum()), warn=False)
         native, native_size = read_intrinsics(folder)
         size = image_size(frames[0])
         K = scaled_intrinsics(*native, native_size, size)

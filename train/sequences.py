@@ -76,11 +76,14 @@ class GapLog:
 
     counts: dict = field(default_factory=dict)
 
-    def add(self, kind: str, where: str, frames: int, detail: str = "") -> None:
+    def add(self, kind: str, where: str, frames: int, detail: str = "", warn: bool = True) -> None:
+        """Count `frames` masked frames of a kind; warn (once per call) unless the dataset's own
+        convention is to leave such frames unannotated (warn=False: counted only)."""
         if frames <= 0:
             return
         self.counts[kind] = self.counts.get(kind, 0) + frames
-        warnings.warn(DataGapWarning(f"{where}: {frames} frame(s) {kind}{': ' + detail if detail else ''} (masked)"), stacklevel=3)
+        if warn:
+            warnings.warn(DataGapWarning(f"{where}: {frames} frame(s) {kind}{': ' + detail if detail else ''} (masked)"), stacklevel=3)
 
 
 def scaled_intrinsics(fx: float, fy: float, cx: float, cy: float, native: tuple[int, int], actual: tuple[int, int]) -> np.ndarray:

@@ -1,0 +1,132 @@
+"""The H2O loader on trees fhtp-synth wrote in H2O's layout: two hands, flags, splits, bad files."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from data_fixtures import H2O_ARGS, copy_tree, make_tree
+
+from fhtp.train import h2o
+from fhtp.train.sequences import DataError, GapLog
+
+
+@pytest.fixture(scope="module")
+def tree(tmp_path_factory):
+    return make_tree(tmp_path_factory, "h2o", **H2O_ARGS)
+
+
+@pytest.fixture(scope="module")
+def labels(tree):
+    meta = json.loads((tree / "synth_summary.json").read_text())
+    return h2o.H2OLabels(meta["actions"], meta["objects"], [meta["objects"].index(o) for o in meta["action_objects"]])
+
+
+@pytest.fixture
+def bad_tree(tree, tmp_path):
+    return copy_tree(tree, tmp_path / "h2o")
+
+
+def _first_train(root, labels):
+    return h2o.read_segments(root, "train", labels)[0]
+
+
+def test_two_hands_load_left_first_in_camera_metres(tree, labels):
+    _, records = h2o.load_h2o(tree, "train", labels)
+    rec = records[0]
+    seg = _first_train(tree, labels)
+    raw = np.array((tree / seg.path / "cam4/hand_pose" / f"{seg.start:06d}.txt").read_text().split(), float)
+    assert rec.joints3d_m.shape == (rec.num_frames, 42, 3) and rec.joints_valid.shape == (rec.num_frames, 2)
+    if raw[0] == 1:
+        assert np.allclose(rec.joints3d_m[0, :21], raw[1:64].reshape(21, 3), atol=1e-6)
+    if raw[64] == 1:
+        assert np.allclose(rec.joints3d_m[0, 21:], raw[65:].reshape(21, 3), atol=1e-6)
+    assert list(rec.frame_ids) == list(range(seg.start, seg.end + 1))
+
+
+def test_a_hand_flagged_not_annotated_is_masked(bad_tree, labels):
+    seg = _first_train(bad_tree, labels)
+    path = bad_tree / seg.path / "cam4/hand_pose" / f"{seg.start + 1:06d}.txt"
+    vals = path.read_text().split()
+    vals[0] = "0"  # the left hand is not annotated in this frame
+    path.write_text(" ".join(vals) + "\n")
+    gaps = GapLog()
+    _, records = h2o.load_h2o(bad_tree, "train", labels, gaps=gaps)
+    assert gaps.counts["with a hand flagged not annotated"] >= 1
+    rec = records[0]
+    assert not rec.joints_valid[1, 0] and rec.joints_valid[1, 1]
+    assert not rec.joints3d_m[1, :21].any()
+
+
+def test_splits_follow_subjects_and_scenes(tree, labels):
+    _, train = h2o.load_h2o(tree, "train", labels)
+    _, val = h2o.load_h2o(tree, "val", labels)
+    _, test = h2o.load_h2o(tree, "test", labels)
+    scene = lambda r: r.sequence.split("/")[1]  # noqa: E731
+    assert {r.subject for r in test} == {"subject4"}
+    assert {r.subject for r in val} == {"subject3"} and {scene(r) for r in val} <= {"k2", "o1", "o2"}
+    assert all(r.subject in ("subject1", "subject2") or scene(r) in ("h1", "h2", "k1") for r in train)
+    _, both = h2o.load_h2o(tree, "trainval", labels)
+    assert len(both) == len(train) + len(val)
+
+
+def test_test_labels_come_from_the_per_frame_action_labels(tree, labels, bad_tree):
+    _, test = h2o.load_h2o(tree, "test", labels)
+    header = (tree / "action_labels/action_test.txt").read_text().splitlines()[0]
+    assert "action_label" not in header
+    names = [labels.actions[r.action] for r in test]
+    assert all(n in H2O_ARGS["actions"] for n in names)
+    for d in bad_tree.glob("subject4/*/*/cam4/action_label"):
+        for f in d.iterdir():
+            f.unlink()
+        d.rmdir()
+    _, unlabelled = h2o.load_h2o(bad_tree, "test", labels)
+    assert all(r.action == -1 and (r.object == -1).all() for r in unlabelled)
+
+
+def test_intrinsics_come_from_cam_intrinsics_scaled_to_the_frames(tree, labels):
+    _, records = h2o.load_h2o(tree, "test", labels)
+    K = records[0].intrinsics
+    n = h2o.INTRINSICS
+    assert records[0].image_size == (64, 36)
+    assert np.allclose([K[0, 0], K[1, 1], K[0, 2], K[1, 2]], [n["fx"] * 0.05, n["fy"] * 0.05, n["cx"] * 0.05, n["cy"] * 0.05])
+
+
+def test_official_labels_drop_background_and_name_objects():
+    lab = h2o.H2OLabels.official()
+    assert len(lab.actions) == 36 and len(lab.objects) == 8
+    assert lab.objects[lab.action_object[lab.actions.index("take out espresso")]] == "espresso"
+
+
+def test_a_pose_file_with_the_wrong_count_names_the_file(bad_tree, labels):
+    seg = _first_train(bad_tree, labels)
+    path = bad_tree / seg.path / "cam4/hand_pose" / f"{seg.start:06d}.txt"
+    path.write_text(" ".join(path.read_text().split()[:-1]) + "\n")
+    with pytest.raises(DataError, match=rf"{seg.start:06d}.txt:1: expected 128 numbers .* got 127"):
+        h2o.load_h2o(bad_tree, "train", labels)
+
+
+def test_a_missing_rgb_frame_names_the_file(bad_tree, labels):
+    seg = _first_train(bad_tree, labels)
+    (bad_tree / seg.path / "cam4/rgb" / f"{seg.start + 2:06d}.png").unlink()
+    with pytest.raises(DataError, match=rf"rgb/{seg.start + 2:06d}.png: missing frame"):
+        h2o.load_h2o(bad_tree, "train", labels)
+
+
+def test_an_unknown_action_label_names_the_line(bad_tree, labels):
+    path = bad_tree / "action_labels/action_train.txt"
+    lines = path.read_text().splitlines()
+    parts = lines[1].split()
+    parts[2] = "99"
+    lines[1] = " ".join(parts)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=r"action_train.txt:2: unknown action label 99"):
+        h2o.load_h2o(bad_tree, "train", labels)
+
+
+def test_an_empty_split_names_the_file(bad_tree, labels):
+    path = bad_tree / "action_labels/action_val.txt"
+    path.write_text(path.read_text().splitlines()[0] + "\n")
+    with pytest.raises(DataError, match=r"action_val.txt: split 'val' is empty"):
+        h2o.load_h2o(bad_tree, "val", labels)

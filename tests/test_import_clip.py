@@ -79,11 +79,21 @@ def test_official_eval_computes_the_official_evaluation_forward(fhtp_fpha, clip_
                                       text_features=clip_text_features))
 
 
-def test_the_htt_fpha_variant_computes_its_official_forward(clip_state, clip_text_features):
-    state = with_varied_hand_types(official_state("fhtp-fpha", hands=1, seed=12, clip=clip_state))
-    result = convert_official_state(state, "fpha", ACTIONS, OBJECTS, overrides=SMALL)
+@pytest.fixture(scope="module")
+def fhtp_fpha_variant(clip_state):
+    return with_varied_hand_types(official_state("fhtp-fpha", hands=1, seed=12, clip=clip_state))
+
+
+def test_the_htt_fpha_variant_computes_its_official_forward(fhtp_fpha_variant, clip_text_features):
+    result = convert_official_state(fhtp_fpha_variant, "fpha", ACTIONS, OBJECTS, overrides=SMALL)
     assert result.report.kind == "fhtp-fpha"
-    assert_all_within(max_differences(result.model, state, "fhtp-fpha", text_features=clip_text_features))
+    assert_all_within(max_differences(result.model, fhtp_fpha_variant, "fhtp-fpha", text_features=clip_text_features))
+
+
+def test_official_eval_keeps_the_prior_of_the_htt_fpha_variant_whose_evaluation_uses_it(fhtp_fpha_variant):
+    result = convert_official_state(fhtp_fpha_variant, "fpha", ACTIONS, OBJECTS, overrides=SMALL, official_eval=True)
+    assert result.model.cfg.hand_type_feature == "text"
+    assert any("changes nothing for the htt_fpha layout" in n for n in result.report.notes)
 
 
 def test_h2o_types_the_right_hand_only_and_computes_the_official_forward(clip_state, clip_text_features):

@@ -356,6 +356,10 @@ def max_differences(model, state: dict, kind: str, train: bool = True, text_feat
     """Run the imported fhtp model (float64) and the official re-statement on the same clip;
     the largest absolute difference per output."""
     model = model.double().eval()
+    for name in ("input_mean", "input_std"):  # a 0-d buffer would not promote the float32 pixels to float64
+        buffer = getattr(model, name)
+        if buffer.dim() == 0:
+            setattr(model, name, buffer.reshape(1))
     cfg = model.cfg
     frames, valid, intrinsics = official_inputs(seed, cfg.clip_length, cfg.input_height, cfg.input_width)
     K = cfg.clip_length

@@ -52,6 +52,19 @@ def test_an_official_checkpoint_loads_with_its_tensors_and_an_inert_scheduler(tm
     assert set(moments) >= {"exp_avg", "exp_avg_sq"}
 
 
+@pytest.mark.parametrize("legacy", [False, True], ids=["zip", "legacy"])
+def test_a_checkpoint_written_from_a_gpu_loads_onto_the_cpu(tmp_path, monkeypatch, legacy):
+    # The official code saves from CUDA: every storage is tagged "cuda:0" (no GPU needed to fake that).
+    import torch.serialization
+
+    path = tmp_path / "gpu.pth"
+    with monkeypatch.context() as patch:
+        patch.setattr(torch.serialization, "location_tag", lambda storage: "cuda:0")
+        torch.save({"state_dict": {"w": torch.arange(3.0)}}, str(path), _use_new_zipfile_serialization=not legacy)
+    loaded = load_pickled_checkpoint(path)["state_dict"]["w"]
+    assert loaded.device.type == "cpu" and loaded.tolist() == [0.0, 1.0, 2.0]
+
+
 def test_weights_only_loading_cannot_read_that_layout_even_with_its_classes_allowed(tmp_path):
     # Why fhtp has its own unpickler at all (issue 8): torch stops on SETITEMS into the defaultdict.
     official_style_checkpoint(tmp_path / "ckpt.pth")

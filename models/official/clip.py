@@ -85,8 +85,8 @@ def clip_table_from_state(clip_state: dict[str, torch.Tensor], names: list[str],
     """The (T, 512) table of L2-normalised text embeddings of `names`, from the checkpoint's CLIP.
 
     Runs in float32 on the CPU from the stored (float16) weights. The official code ran
-    clip.encode_text in float16 on its GPU, so its rows can differ at the 1e-3 level; the
-    argmax lookup that uses them is unaffected.
+    clip.encode_text in float16 on its GPU, so its rows differ from these by float16
+    rounding (about 2e-4 per entry with random ViT-B/32 weights; cosine > 0.99999).
     """
     import open_clip
 

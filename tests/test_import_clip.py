@@ -125,3 +125,25 @@ def test_an_fhtp_checkpoint_without_its_clip_weights_is_refused(clip_state):
     state = official_state("fhtp", hands=1, seed=14)
     with pytest.raises(OfficialImportError, match="without its clip_model.* weights.*--official-eval"):
         convert_official_state(state, "fpha", ACTIONS, OBJECTS)
+
+
+def test_an_imported_fhtp_run_directory_exports_with_its_text_table_baked_in(fhtp_fpha, tmp_path):
+    import json
+
+    import onnx
+    from click.testing import CliRunner
+    from onnx import numpy_helper
+
+    from fhtp.export.cli import main as export_main
+    from fhtp.models.official import write_run_dir
+
+    result = convert_official_state(fhtp_fpha[0], "fpha", ACTIONS, OBJECTS, overrides=SMALL)
+    checkpoint = write_run_dir(result, tmp_path / "run")
+    exported = CliRunner().invoke(export_main, [str(checkpoint), "--out", str(tmp_path / "bundle")])
+    assert exported.exit_code == 0, exported.output
+    manifest = json.loads((tmp_path / "bundle" / "manifest.json").read_text())
+    assert manifest["labels"]["hand_types"] == OFFICIAL_HAND_TYPES
+    local = onnx.load(str(tmp_path / "bundle" / "local.onnx"))
+    tables = [numpy_helper.to_array(t) for t in local.graph.initializer if tuple(t.dims) == (24, 512)]
+    assert any(torch.allclose(torch.from_numpy(t.copy()).float(), result.model.hand_type_text_table, atol=1e-7)
+               for t in tables)

@@ -44,7 +44,8 @@ class CalibrationSource:
         return f"{len(self.images)} images from {self.images[0].parent}" if self.kind == "folder" else "generated frames"
 
     def frames(self, count: int, seed: int) -> tuple[np.ndarray, str]:
-        """(up to `count` frames uint8 (n, H, W, 3) in the model's colour order, what they are)."""
+        """(up to `count` frames uint8 (n, H, W, 3) in the model's colour order, what they are,
+        e.g. "images from DIR")."""
         if self.kind == "folder":
             return self._folder_frames(count, seed)
         from .inputs import generated_frames
@@ -66,7 +67,7 @@ class CalibrationSource:
         if not frames:
             raise ExportError(f"--calib {self.images[0].parent}: none of its {len(order)} images could be read "
                               f"(e.g. {unreadable[0]})")
-        note = f"{len(frames)} images from {self.images[0].parent}"
+        note = f"images from {self.images[0].parent}"
         if unreadable:
             note += f" ({len(unreadable)} unreadable skipped)"
         return np.stack(frames), note

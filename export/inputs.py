@@ -89,8 +89,9 @@ def parity_clips(cfg: FHTPConfig, camera: dict, seed: int) -> ClipBatch:
     else random ones) and a partly padded clip of random frames (see parity_lengths)."""
     full, partial = parity_lengths(cfg)
     random = random_clips(cfg, camera, [full, partial], seed)
-    generated = generated_clips(cfg, "test", GeneratedSet(actions=2, duration_scale=0.2, seed=seed % 1000))
+    generated, why = generated_clips(cfg, "test", GeneratedSet(actions=2, duration_scale=0.2, seed=seed % 1000))
     if generated is None:
+        random.source = f"random ({why})"
         return random
     return ClipBatch.concat([fill_clip(generated, cfg.clip_length), random.select(slice(1, 2))])
 
@@ -98,27 +99,29 @@ def parity_clips(cfg: FHTPConfig, camera: dict, seed: int) -> ClipBatch:
 def validation_clips(cfg: FHTPConfig, camera: dict, count: int, seed: int) -> ClipBatch:
     """Clips for INT8 agreement: the held-out subject's generated clips (up to `count`), else
     `count` random clips of assorted lengths."""
-    generated = generated_clips(cfg, "test", INT8_SET)
+    generated, why = generated_clips(cfg, "test", INT8_SET)
     if generated is not None:
         return generated.select(slice(0, count))
     K, k = cfg.clip_length, cfg.segment_length
     lengths = [K if i % 2 == 0 else max(1, K - (i * k) // 2 - 1) for i in range(count)]
-    return random_clips(cfg, camera, lengths, seed)
+    clips = random_clips(cfg, camera, lengths, seed)
+    clips.source = f"random ({why})"
+    return clips
 
 
 def generated_frames(cfg: FHTPConfig, count: int, seed: int) -> tuple[np.ndarray, str]:
     """Up to `count` real frames of the generated training subjects (calibration), and what they are;
-    random frames when the generator is not importable."""
-    generated = generated_clips(cfg, "train", INT8_SET)
+    random frames when no generated clips are available."""
+    generated, why = generated_clips(cfg, "train", INT8_SET)
     if generated is None:
         clips = random_clips(cfg, {"fx": cfg.input_width, "fy": cfg.input_width, "cx": cfg.input_width / 2,
                                    "cy": cfg.input_height / 2, "width": cfg.input_width,
                                    "height": cfg.input_height}, [count], seed)
-        return clips.frames[0], f"{count} random frames (fhtp.train.synth not importable)"
+        return clips.frames[0], f"random frames ({why})"
     frames = generated.frames[generated.valid]
     rng = np.random.default_rng(seed)
     pick = np.sort(rng.permutation(len(frames))[:count])
-    return frames[pick], f"{len(pick)} generated frames (fhtp-synth, training subject)"
+    return frames[pick], "generated frames (fhtp-synth, training subject)"
 
 
 # ---------------------------------------------------------------------- generated clips
@@ -136,45 +139,42 @@ INT8_SET = GeneratedSet(actions=9, duration_scale=0.35, seed=11)
 _TREES: dict[tuple, Path] = {}
 
 
-def generated_clips(cfg: FHTPConfig, split: str, which: GeneratedSet) -> ClipBatch | None:
-    """Every evaluation clip of `split` ("train" or "test") of a generated tree, or None when
-    fhtp.train.synth cannot be imported. Trees are generated once per process."""
-    tree = _generated_tree(cfg, which)
-    if tree is None:
-        return None
-    from fhtp.train.data import collate_clips, open_dataset
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the generator's masked (unannotated) frames are expected here
-        ds = open_dataset("synth", tree, split, cfg, training=False)
-        batch = collate_clips([ds[i] for i in range(len(ds))])
+def generated_clips(cfg: FHTPConfig, split: str, which: GeneratedSet) -> tuple[ClipBatch | None, str]:
+    """Every evaluation clip of `split` ("train" or "test") of a generated tree (made once per
+    process), or (None, why not) when fhtp.train.synth is not importable or its data layer
+    refuses what it generated (its own SynthError / DataError; the caller falls back to random
+    frames and records why)."""
+    try:
+        from fhtp.train.data import collate_clips, open_dataset
+        from fhtp.train.sequences import DataError
+        from fhtp.train.synth import SynthConfig, SynthError, generate
+        from fhtp.train.synth.actions import ACTIONS
+    except ImportError as e:
+        return None, f"fhtp.train.synth not importable: {e}"
+    key = (cfg.num_hands, cfg.input_width, cfg.input_height, which)
+    try:
+        tree = _TREES.get(key)
+        if tree is None or not tree.is_dir():
+            root = Path(tempfile.mkdtemp(prefix="fhtp-export-synth-"))
+            atexit.register(shutil.rmtree, root, True)
+            tree = root / "tree"
+            generate(SynthConfig(format="fpha" if cfg.num_hands == 1 else "h2o", out=str(tree), subjects=2,
+                                 sequences_per_action=1, frame_size=(cfg.input_width, cfg.input_height),
+                                 duration_scale=which.duration_scale, seed=which.seed,
+                                 actions=tuple(a.name for a in ACTIONS[:which.actions])))
+            _TREES[key] = tree
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the generator's masked (unannotated) frames are expected here
+            ds = open_dataset("synth", tree, split, cfg, training=False)
+            batch = collate_clips([ds[i] for i in range(len(ds))])
+    except (SynthError, DataError) as e:
+        return None, f"generated clips unavailable: {str(e).splitlines()[0][:200]}"
     frames = batch["frames"].numpy()
     if cfg.color_order == "BGR":
         frames = frames[..., ::-1].copy()
     return ClipBatch(frames, batch["valid"].numpy(), batch["intrinsics"].numpy().astype(np.float32),
                      f"generated (fhtp-synth, {split} subject)",
-                     batch["joints3d"].numpy().astype(np.float32), batch["joints_valid"].numpy())
-
-
-def _generated_tree(cfg: FHTPConfig, which: GeneratedSet) -> Path | None:
-    try:
-        from fhtp.train.synth import SynthConfig, generate
-        from fhtp.train.synth.actions import ACTIONS
-    except ImportError:
-        return None
-    key = (cfg.num_hands, cfg.input_width, cfg.input_height, which)
-    tree = _TREES.get(key)
-    if tree is not None and tree.is_dir():
-        return tree
-    root = Path(tempfile.mkdtemp(prefix="fhtp-export-synth-"))
-    atexit.register(shutil.rmtree, root, True)
-    tree = root / "tree"
-    generate(SynthConfig(format="fpha" if cfg.num_hands == 1 else "h2o", out=str(tree), subjects=2,
-                         sequences_per_action=1, frame_size=(cfg.input_width, cfg.input_height),
-                         duration_scale=which.duration_scale, seed=which.seed,
-                         actions=tuple(a.name for a in ACTIONS[:which.actions])))
-    _TREES[key] = tree
-    return tree
+                     batch["joints3d"].numpy().astype(np.float32), batch["joints_valid"].numpy()), ""
 
 
 def fill_clip(clips: ClipBatch, clip_length: int) -> ClipBatch:

@@ -103,7 +103,7 @@ def quantize_qdq(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]], setti
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
 
     stride = min(CALIBRATION_STRIDE, len(feeds))
-    feeds = feeds[:len(feeds) - len(feeds) % stride]  # the strided calibration wants whole passes
+    feeds = feeds[:len(feeds) - len(feeds) % stride]  # the strided calibration takes whole passes
     with tempfile.TemporaryDirectory() as tmp:
         pre = Path(tmp) / "pre.onnx"
         pre_process(src, pre)
@@ -222,7 +222,10 @@ def quantize_bundle(model: FHTP, folder: Path, manifest: Manifest, calibration: 
     FP32 graphs) and fill manifest.quantization and manifest.precisions."""
     cfg = model.cfg
     t0 = time.perf_counter()
-    frames, calibration_note = calibration.frames(CALIBRATION_FRAMES, CALIBRATION_SEED)
+    frames, what = calibration.frames(CALIBRATION_FRAMES, CALIBRATION_SEED)
+    if len(frames) >= CALIBRATION_STRIDE:  # the strided calibration takes whole passes
+        frames = frames[:len(frames) - len(frames) % CALIBRATION_STRIDE]
+    calibration_note = f"{len(frames)} {what}"
     settings = QuantSettings()
     fp32 = {g.name: folder / graph_file(g.name) for g in GRAPHS}
     int8 = {g.name: folder / graph_file(g.name, "int8") for g in GRAPHS}

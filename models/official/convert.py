@@ -197,15 +197,31 @@ def convert_official_state(state: dict[str, torch.Tensor], dataset: str, actions
     taxonomy = official_taxonomy(labels.hand_types) if layout.kind != KIND_HTT else load_taxonomy()
 
     notes = _notes(layout, cfg, official_eval)
-    table, clip_weights = None, None
+    if layout.kind != KIND_HTT and not clip_state:
+        raise OfficialImportError(
+            f"{source}: an FHTP checkpoint without its clip_model.* weights, from which the hand-type text table is "
+            f"rebuilt" + ("" if cfg.hand_type_feature != "text" or layout.kind != KIND_FHTP
+                          else "; import with --official-eval (prior off) or restore them"))
+
+    # The key map first (cheap), so a checkpoint that does not fit is refused before CLIP runs.
+    model = FHTP(cfg)  # its placeholder table is replaced by the rebuilt one below
+    target_shapes = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    mapped = map_state(state, layout, cfg, target_shapes, source)
+    if mapped.problems:
+        n = len(mapped.problems)
+        raise OfficialImportError(f"{source}: does not map exactly onto fhtp's FHTP ({n} problem{'s' if n > 1 else ''}, "
+                                  f"nothing written): {'; '.join(mapped.problems[:8])}{' ...' if n > 8 else ''}")
+
+    clip_weights = None
     if layout.kind != KIND_HTT:
-        if not clip_state:
-            raise OfficialImportError(
-                f"{source}: an FHTP checkpoint without its clip_model.* weights, from which the hand-type text table is "
-                f"rebuilt" + ("" if cfg.hand_type_feature != "text" or layout.kind != KIND_FHTP
-                              else "; import with --official-eval (prior off) or restore them"))
         if cfg.hand_type_feature == "text":
             table, clip_weights = clip_table_from_state(clip_state, labels.hand_types, Path(source).name)
+            mapped.tensors["hand_type_text_table"] = table.tensor
+            model.text_table_source = table.source
+            mapped.mapped.append(MappedTensor("clip_model.* (text tower)", "hand_type_text_table",
+                                              tuple(table.embeddings.shape),
+                                              f"rebuilt: open_clip {CLIP_ARCH} encode_text of the official label "
+                                              f"names, L2-normalised"))
         else:
             _, clip_weights = check_clip_state(clip_state, source)
         if clip_weights.extras:
@@ -213,21 +229,6 @@ def convert_official_state(state: dict[str, torch.Tensor], dataset: str, actions
         if clip_weights.num_tensors - clip_weights.num_text:
             notes.append("clip_model.visual.* and logit_scale: checked, then left out (the image tower plays no part "
                          "in the FHTP forward)")
-
-    model = FHTP(cfg, text_table=table.tensor if table is not None else None,
-                 text_table_source=table.source if table is not None else "random")
-    target_shapes = {k: tuple(v.shape) for k, v in model.state_dict().items()}
-    mapped = map_state(state, layout, cfg, target_shapes, source)
-    if mapped.problems:
-        n = len(mapped.problems)
-        raise OfficialImportError(f"{source}: does not map exactly onto fhtp's FHTP ({n} problem{'s' if n > 1 else ''}, "
-                                  f"nothing written): {'; '.join(mapped.problems[:8])}{' ...' if n > 8 else ''}")
-    if table is not None:
-        mapped.tensors["hand_type_text_table"] = table.tensor
-        mapped.mapped.append(MappedTensor("clip_model.* (text tower)", "hand_type_text_table",
-                                          tuple(table.embeddings.shape),
-                                          f"rebuilt: open_clip {CLIP_ARCH} encode_text of the official label names, "
-                                          f"L2-normalised"))
     try:
         load_state_checked(model, mapped.tensors, source)
     except CheckpointError as e:

@@ -19,7 +19,8 @@ TOL = dict(rtol=1e-5, atol=1e-5)
 
 @pytest.fixture(scope="module")
 def bundle(tmp_path_factory):
-    return tiny_bundle(tmp_path_factory)
+    """FP32 and INT8 graphs of the same model."""
+    return tiny_bundle(tmp_path_factory, int8=True)
 
 
 class OfflineGraphs:
@@ -70,12 +71,12 @@ def split(results):
     return ([r for r in results if isinstance(r, FrameResult)], [r for r in results if isinstance(r, ActionResult)])
 
 
-def offline_reference(folder, engine, frames, intrinsics):
+def offline_reference(folder, engine, frames, intrinsics, precision="fp32"):
     """Per-frame outputs from the local graph on each aligned segment (last one padded),
     and per segment the global graph on the clip of the last K/k segments (padding at the
     end while fewer exist)."""
     k, K = engine.k, engine.K
-    g = OfflineGraphs(folder)
+    g = OfflineGraphs(folder, precision)
     feats = g.features(frames)
     per_frame, tokens, valid, actions = [], [], [], []
     for start in range(0, len(frames), k):
@@ -93,13 +94,13 @@ def offline_reference(folder, engine, frames, intrinsics):
     return per_frame, actions
 
 
-@pytest.mark.parametrize("n", [19, 8, 3])
-def test_segment_mode_equals_the_graphs_on_aligned_windows(bundle, n):
+@pytest.mark.parametrize("n, precision", [(19, "fp32"), (8, "fp32"), (3, "fp32"), (19, "int8")])
+def test_segment_mode_equals_the_graphs_on_aligned_windows(bundle, n, precision):
     folder, _ = bundle
-    engine = Engine.load(folder)
+    engine = Engine.load(folder, EngineOptions(precision=precision))
     frames, intrinsics = frames_and_intrinsics(n, engine)
     per_frame, actions = split(stream_all(engine, frames, intrinsics))
-    ref_frames, ref_actions = offline_reference(folder, engine, frames, intrinsics)
+    ref_frames, ref_actions = offline_reference(folder, engine, frames, intrinsics, precision)
     assert [r.frame_index for r in per_frame] == list(range(n))
     for got, want in zip(per_frame, ref_frames, strict=True):
         np.testing.assert_allclose(got.joints2d_input, want["joints2d"], **TOL)

@@ -81,9 +81,17 @@ def test_intrinsics_flag_reaches_the_header_and_default_is_logged(bundle, clip, 
     assert "intrinsics: bundle default" in r.stderr
 
 
-def test_sliding_mode_int8_request_on_an_fp32_bundle_is_refused(bundle, clip, tmp_path):
+def test_int8_runs_the_int8_graphs(tmp_path_factory, clip, tmp_path):
+    bundle = tiny_bundle(tmp_path_factory, int8=True)[0]
+    r = fhtp_run(clip, "--model", bundle, "--out", tmp_path, "--precision", "int8", "--pose-mode", "sliding")
+    assert r.exit_code == 0, r.output
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["settings"]["precision"] == "int8" and summary["frames"]["pose_results"] == 11
+
+
+def test_int8_request_on_an_fp32_bundle_is_refused(bundle, clip, tmp_path):
     assert_one_line_error(fhtp_run(clip, "--model", bundle, "--out", tmp_path, "--precision", "int8"),
-                          "has no int8 graphs")
+                          "has no int8 graphs (it has fp32)")
 
 
 def _broken_bundle(bundle, tmp_path, how):

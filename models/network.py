@@ -81,7 +81,7 @@ class FHTP(nn.Module):
     # ------------------------------------------------------------------ stage 1
     def encode(self, frames: torch.Tensor) -> torch.Tensor:
         """uint8 frames (N, H, W, 3) in cfg.color_order -> F_I (N, D). Normalisation is part of the model."""
-        x = frames.permute(0, 3, 1, 2).float() * (1.0 / 255.0)
+        x = frames.permute(0, 3, 1, 2).float() / 255.0  # a division, bit-exact with HTT's to_tensor
         x = (x - self.input_mean) / self.input_std
         return self.encoder(x)
 

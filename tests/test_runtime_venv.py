@@ -54,3 +54,15 @@ def test_runtime_installs_and_runs_in_a_venv_without_torch(tmp_path_factory, tmp
     lines = (out / "results.jsonl").read_text().splitlines()
     assert sum(json.loads(line)["type"] == "frame" for line in lines) == 6
     assert (out / "v.mp4").stat().st_size > 0
+
+
+def test_runtime_imports_nothing_from_torch_or_the_training_side():
+    """The quick check of the same rule, in this environment (where torch is installed)."""
+    import sys
+
+    code = ("import sys, fhtp.runtime, fhtp.runtime.cli; "
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'timm', 'open_clip', 'onnx') "
+            "or m.startswith(('fhtp.models', 'fhtp.train', 'fhtp.export', 'fhtp.benchmarks'))]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr

@@ -99,10 +99,11 @@ def _export(checkpoint, out, force, int8, calib, preset, random_init, overrides,
         model, labels, taxonomy, extra = ckpt.model, ckpt.labels, ckpt.taxonomy, ckpt.extra
     export_bundle(model, labels, taxonomy, out, int8=int8, calibration=calib, force=force,
                   check_parity=not no_parity, extra=extra, log=_log, exporter=exporter)
+    precision = " --precision int8" if int8 else ""
     click.echo("next:")
-    click.echo(f"  fhtp-run VIDEO --model {out}           # stream a video file or webcam through the bundle")
+    click.echo(f"  fhtp-run VIDEO --model {out}{precision} --video annotated.mp4   # a video file, camera index or stream")
     click.echo(f"  fhtp-bench --model {out} --out bench   # latency, throughput and memory on this machine")
-    click.echo(f"  fhtp-export --verify {out}             # re-check the bundle later")
+    click.echo(f"  fhtp-export --verify {out}   # re-check the hashes later (add --checkpoint CKPT for parity)")
 
 
 def _random_model(preset: str, overrides: tuple[str, ...], seed: int):

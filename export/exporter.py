@@ -27,6 +27,7 @@ from .cost import graph_costs
 from .errors import ExportError
 from .graphs import DEFAULT_EXPORTER, check_contract, export_graph
 from .inputs import parity_clips
+from .manifest import model_manifest
 from .parity import GraphChain, Tolerance, measure_parity, parity_failures
 from .sessions import make_session
 
@@ -48,11 +49,19 @@ def export_bundle(model: FHTP, labels: Labels, taxonomy: Taxonomy, out_dir: str 
     out of bounds (False only for benchmarking; the manifest then says it was not measured).
     extra: the checkpoint's extra dict (default_intrinsics, training facts). exporter: the torch.onnx
     exporter, "dynamo" or "torchscript" (see export_graph). Returns the manifest
-    as written. Raises ExportError (one-line message) on bad input or failed checks.
+    as written. Raises ExportError (one-line message) on bad input or failed checks. The model is
+    exported and checked in eval mode and handed back in the mode it came in.
     """
-    from .manifest import model_manifest
+    was_training = model.training
+    try:
+        return _export_bundle(model, labels, taxonomy, Path(out_dir), int8, calibration, force, check_parity, extra,
+                              log, exporter)
+    finally:
+        model.train(was_training)
 
-    out_dir = Path(out_dir)
+
+def _export_bundle(model: FHTP, labels: Labels, taxonomy: Taxonomy, out_dir: Path, int8: bool, calibration, force: bool,
+                   check_parity: bool, extra: dict | None, log: Callable[[str], None], exporter: str) -> Manifest:
     start = time.perf_counter()
     check_destination(out_dir, force)
     model.eval()
@@ -94,6 +103,9 @@ def export_bundle(model: FHTP, labels: Labels, taxonomy: Taxonomy, out_dir: str 
             from .quantize import quantize_bundle
 
             quantize_bundle(model, work, manifest, calibration_source, log=log)
+            for spec in GRAPHS:
+                path = work / graph_file(spec.name, "int8")
+                check_graph(onnx.load_model(str(path)), path, manifest)
 
         embed_manifest(work, manifest)
         write_manifest(work, manifest)

@@ -121,7 +121,7 @@ def export_graph(model: FHTP, graph: str, path: str | Path, opset: int = OPSET,
     symbol = spec.inputs[0].shape[0]  # N or B
     inputs = [t.name for t in spec.inputs]
     outputs = output_names(spec, model.cfg.has_hand_type_head)
-    with _quiet_exporter(), torch.no_grad():
+    with quiet_exporter(), torch.no_grad():
         if exporter == "dynamo":
             batch = torch.export.Dim(symbol)
             program = torch.onnx.export(wrapper, args, dynamo=True, input_names=inputs, output_names=outputs,
@@ -143,7 +143,7 @@ def export_graph(model: FHTP, graph: str, path: str | Path, opset: int = OPSET,
 
 
 @contextlib.contextmanager
-def _quiet_exporter():
+def quiet_exporter():
     """The exporter's progress prints, warnings and optimizer log lines are noise for a CLI user;
     what matters is checked after export (contract, onnx.checker, parity)."""
     loggers = [logging.getLogger(name) for name in ("onnxscript", "onnx_ir", "torch.onnx", "torch.export")]

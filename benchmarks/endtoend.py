@@ -93,7 +93,9 @@ class EngineRun:
             "stage_shares": {k: round(v, 4) for k, v in self.stage_shares.items()},
             "frame_to_pose": None if self.frame_to_pose is None else self.frame_to_pose.to_dict(),
             "frame_to_action": None if self.frame_to_action is None else self.frame_to_action.to_dict(),
-            "peak_rss_mb": round(self.peak_rss_mb, 1), "cold_start_s": self.cold_start,
+            "peak_rss_mb": round(self.peak_rss_mb, 1),
+            "rss_after_load_mb": self.summary.get("memory", {}).get("rss_start_mb"),
+            "cold_start_s": self.cold_start,
             "torch_imported": self.torch_imported,
         }
 

@@ -123,9 +123,9 @@ def markdown(report: dict) -> str:
 
     if report["targets"]:
         out += ["**Targets**", ""]
-        out += _table(["target", "wanted", "measured", "met"],
-                      [[t["name"], t["wanted"], t["measured"], "yes" if t["met"] else "**no**" if t["met"] is False else "–"]
-                       for t in report["targets"]])
+        out += _table(["target", "wanted", "measured", "met", "what dominates"],
+                      [[t["name"], t["wanted"], t["measured"], "yes" if t["met"] else "**no**" if t["met"] is False else "–",
+                        t["note"] or "–"] for t in report["targets"]])
     if report["skipped"]:
         out += ["Skipped: " + "; ".join(report["skipped"]), ""]
     return "\n".join(out)

@@ -354,6 +354,8 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
                    "input": f"{manifest.input['width']}x{manifest.input['height']}",
                    "k": manifest.stream["segment_length"], "K": manifest.stream["clip_length"],
                    "spacing": manifest.stream["spacing"], "precisions": manifest.precisions,
+                   "graph_mb": {p: round(sum((folder / graph_file(g, p)).stat().st_size for g in
+                                             ("encoder", "local", "global")) / 2**20, 2) for p in manifest.precisions},
                    "quantized_graphs": {f"{g}_{p}": q for (g, p), q in quantized.items() if p != "fp32"}},
         "load": monitor.to_dict(),
         "limits": limits,
@@ -535,11 +537,27 @@ def _scaling_entry(p, timings, manifest: Manifest, T: int) -> dict:
     return d
 
 
+def _graph_note(report: dict, graph: str, precision: str, median_ms: float) -> str:
+    prof = report.get("profile", {}).get("graphs", {}).get(f"{graph}_{precision}")
+    if not prof:
+        return ""
+    top = ", ".join(f"{o['op']} {100 * o['share']:.0f} %" for o in prof["ops"][:3])
+    return f"ORT kernel time {prof['kernel_ms_per_call']:.1f} ms of the {median_ms:.1f} ms median; {top}"
+
+
+def _shares_note(r: dict) -> str:
+    sh = r["stage_shares"]
+    return (f"wall time: encoder {100 * sh['encoder']:.0f} %, local {100 * sh['local']:.0f} %, global "
+            f"{100 * sh['global']:.0f} %, other {100 * sh['other']:.0f} %; the decode thread, on the same cores, "
+            f"was busy {100 * sh['decode_thread']:.0f} % of it")
+
+
 def targets(report: dict, T: int) -> list[dict]:
-    """The issue's targets, each with what was measured and whether it was met."""
+    """The issue's targets, each with what was measured, whether it was met, and a note
+    on what dominates (from the profile, stage shares and cold-start split)."""
     out = []
     by = {(g["graph"], g["precision"], g["threads"], g["batch"]): g for g in report["graphs"]}
-    for precision, key, wanted in (("fp32", "fp32", 0.85), ("int8", "int8_conv", 0.60)):
+    for precision, wanted in (("fp32", 0.85), ("int8", 0.60)):
         g = by.get(("encoder", precision, T, 1))
         if g is None:
             continue
@@ -552,35 +570,47 @@ def targets(report: dict, T: int) -> list[dict]:
                            "–" if share is None else
                            f"{100 * share:.0f} % ({g['achieved_gops']:.0f} of {g['limit_gops']:.0f} G(FL)OP/s, "
                            f"{g.get('limit_kernel')}){extra}",
-                           None if share is None else share >= wanted, share))
+                           None if share is None else share >= wanted, share,
+                           _graph_note(report, "encoder", precision, g["median_ms"])))
     for r in report["end_to_end"]["file"]:
         share = r.get("bound_share")
         out.append(_target(f"engine {r['precision'].upper()} sampled-frame throughput vs the encoder-only bound",
                            ">= 90 %", "–" if share is None else
                            f"{100 * share:.0f} % ({r['sampled_fps']:.1f} of {r['encoder_bound_fps']:.1f} fps)",
-                           None if share is None else share >= 0.9, share))
+                           None if share is None else share >= 0.9, share, _shares_note(r)))
+    gains = "; ".join(f"{k.split(' (')[0].replace('_', ' ')} {v:.1f}x" for k, v in
+                      report["baselines"].get("gains", {}).items() if v)
     for row in report["baselines"]["ratios"]:
         if row["pipeline"].startswith("engine end to end") and row.get("speedup_vs_whole_window") is not None:
             s = row["speedup_vs_whole_window"]
             out.append(_target(f"cost per action update vs the whole-window PyTorch reference "
                                f"({row['pipeline'].split('(')[0].strip()})", ">= 25x lower",
                                f"{s:.1f}x lower ({row['update_ms']:.0f} ms vs "
-                               f"{report['baselines']['ratios'][0]['update_ms']:.0f} ms)", s >= 25, s))
+                               f"{report['baselines']['ratios'][0]['update_ms']:.0f} ms)", s >= 25, s,
+                               f"gains: {gains}" if gains else ""))
     for r in report["end_to_end"]["file"]:
         limit = 250 if r["precision"] == "fp32" else 150
         out.append(_target(f"peak RSS {r['precision'].upper()} (engine process)", f"<= {limit} MB",
-                           f"{r['peak_rss_mb']:.0f} MB", r["peak_rss_mb"] <= limit, r["peak_rss_mb"]))
+                           f"{r['peak_rss_mb']:.0f} MB", r["peak_rss_mb"] <= limit, r["peak_rss_mb"],
+                           (f"{r['rss_after_load_mb']:.0f} MB after loading the bundle; " if r.get("rss_after_load_mb") else "")
+                           + f"graph files {report['bundle']['graph_mb'].get(r['precision'], 0):.0f} MB on disk"))
+    sliding = next((c for c in report["end_to_end"]["cold_start"] if "sliding" in c["run"]), None)
     for c in report["end_to_end"]["cold_start"]:
         if not c["run"].startswith("file"):
             continue
         v = c.get("first_result")
-        out.append(_target(f"first result after process start ({c['precision'].upper()})", "<= 1.5 s",
-                           "–" if v is None else f"{v:.2f} s (imports {c['interpreter_and_imports']:.2f} s, "
-                           f"loaded at {c['bundle_loaded']:.2f} s)", None if v is None else v <= 1.5, v))
+        note = "" if v is None else (
+            f"imports {c['interpreter_and_imports']:.2f} s, bundle load {c['bundle_loaded'] - c['interpreter_and_imports']:.2f} s, "
+            f"streaming to the first result {v - c['bundle_loaded']:.2f} s (segment mode waits for k="
+            f"{report['bundle']['k']} sampled frames)")
+        if sliding and sliding.get("first_result") is not None:
+            note += f"; sliding pose mode ({sliding['precision'].upper()}, live): first result at {sliding['first_result']:.2f} s"
+        out.append(_target(f"first result after process start ({c['precision'].upper()}, file, segment mode)",
+                           "<= 1.5 s", "–" if v is None else f"{v:.2f} s", None if v is None else v <= 1.5, v, note))
     for r in report["end_to_end"]["live"]:
         if r["precision"] == "int8" and r["pose_mode"] == "segment":
             load = r["cpu_load_of_machine"]
             out.append(_target(f"30 fps source at spacing {report['bundle']['spacing']}, INT8: CPU load", "< 40 %",
                                f"{100 * load:.0f} % of the machine, dropped {r['frames']['dropped']} frames",
-                               load < 0.4, load))
+                               load < 0.4, load, f"{r['sampled_fps']:.1f} sampled frames/s processed"))
     return out

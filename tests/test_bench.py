@@ -133,7 +133,7 @@ def test_targets_state_wanted_and_measured_values(quick):
     for word in ("encoder FP32", "encoder INT8", "throughput", "cost per action update", "peak RSS", "first result",
                  "30 fps"):
         assert word in names
-    assert all(t["met"] in (True, False) and t["wanted"] and t["measured"] for t in targets)
+    assert all(t["met"] in (True, False) and t["wanted"] and t["measured"] and t["note"] for t in targets)
 
 
 def test_markdown_and_plots_are_written(quick):

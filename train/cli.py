@@ -72,7 +72,8 @@ def _device(name: str):
 @click.option("--epochs", type=click.IntRange(min=1), help="Epochs in total (with --resume: extends the run).")
 @click.option("--batch-size", type=click.IntRange(min=1), help="Clips per step per process.")
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), help="Initial learning rate.")
-@click.option("--lr-step", "lr_step_epochs", type=click.IntRange(min=1), help="Divide the lr by 1/gamma every N epochs.")
+@click.option("--lr-step", "lr_step_epochs", type=click.IntRange(min=1), help="Multiply the lr by --lr-gamma every N epochs.")
+@click.option("--lr-gamma", type=click.FloatRange(min=0, max=1, min_open=True), help="The step schedule's factor (paper: 0.1).")
 @click.option("--grad-clip", "grad_clip_norm", type=click.FloatRange(min=0), help="Max gradient L2 norm (0 = off).")
 @click.option("--workers", type=click.IntRange(min=0), help="DataLoader workers per process.")
 @click.option("--cache-dir", type=click.Path(file_okay=False), help="Decoded-frame cache of the data layer.")
@@ -83,13 +84,14 @@ def _device(name: str):
 @click.option("--seed", type=int, help="Seed of initialisation, data order and augmentation.")
 @click.option("--threads", type=click.IntRange(min=1), help="CPU threads per process for PyTorch (default: its own choice).")
 @click.option("--no-progress", is_flag=True, help="No progress bar (one line per epoch still).")
-def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batch_size, lr, lr_step_epochs,
+def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batch_size, lr, lr_step_epochs, lr_gamma,
                grad_clip_norm, workers, cache_dir, text_cache_dir, hand_type_labels, device, amp,
                seed, threads, no_progress):
     """Train an FHTP model; writes config.json, metrics.jsonl, best/last checkpoints into --out.
 
-    Training settings come from the preset (see fhtp.train.optim.TRAIN_PRESETS) and the
-    options above; model settings from the preset and --set.
+    Training settings are the preset's (paper: Adam, lr 3e-5 /10 every 15 epochs, 45 epochs,
+    batch 4; tiny: see fhtp.train.optim.TRAIN_PRESETS) unless an option below says otherwise;
+    model settings are the preset's plus --set. Multi-process: launch with torchrun.
     """
     from fhtp.models.config import FHTPConfig
 
@@ -100,7 +102,7 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
     from .loop import LAST, fit, read_run_config
     from .optim import TrainConfig, train_preset
 
-    cli_train = dict(epochs=epochs, batch_size=batch_size, lr=lr, lr_step_epochs=lr_step_epochs,
+    cli_train = dict(epochs=epochs, batch_size=batch_size, lr=lr, lr_step_epochs=lr_step_epochs, lr_gamma=lr_gamma,
                      grad_clip_norm=grad_clip_norm, workers=workers, seed=seed,
                      amp=amp)
     _set_threads(threads)

@@ -63,12 +63,13 @@ class TrainConfig:
         return TrainConfig.from_dict({**self.to_dict(), **{k: v for k, v in changes.items() if v is not None}})
 
 
-# The tiny preset, from scratch on 2 CPU cores: lr 1e-3 (3e-5 barely moves a random-init
-# network in the minutes it has), /10 at epoch 12 of 16, batch 8.
+# The tiny preset trains from scratch (no ImageNet weights here) on 2 CPU cores: a larger
+# learning rate (3e-5 barely moves a random-init network in the minutes it has), /10 for
+# the last epochs, batch 4 (more steps per minute than 8).
 TRAIN_PRESETS: dict[str, dict] = {
     "paper-fpha": {},
     "paper-h2o": {},
-    "tiny": {"epochs": 16, "batch_size": 8, "lr": 1e-3, "lr_step_epochs": 12},
+    "tiny": {"epochs": 6, "batch_size": 4, "lr": 1e-3, "lr_step_epochs": 5},
 }
 
 

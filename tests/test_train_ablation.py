@@ -1,0 +1,43 @@
+"""The ablation table: mean ± sample std over seeds, rows in the paper's order."""
+from __future__ import annotations
+
+import pytest
+
+from fhtp.benchmarks.ablation import SETTINGS, RunResult, summarise, table_markdown
+
+
+def result(setting, seed, acc, types, mepe):
+    return RunResult(setting=setting, seed=seed, best_epoch=3, train_s=120.0,
+                     test={"action_video_acc": acc, "hand_type_acc": types, "mepe_mm": mepe, "action_window_acc": acc,
+                           "object_acc": 0.9, "mepe_ra_mm": mepe / 2})
+
+
+def test_rows_hold_mean_and_sample_std_over_seeds():
+    rows = summarise([result("text", 0, 0.90, 0.80, 10.0), result("text", 1, 0.96, 0.84, 14.0),
+                      result("none", 0, 0.85, None, 11.0), result("none", 1, 0.87, None, 13.0)])
+    assert [r["setting"] for r in rows] == ["none", "text"]  # SETTINGS order, not input order
+    text = rows[1]
+    assert text["action_video_acc"]["mean"] == pytest.approx(0.93)
+    assert text["action_video_acc"]["std"] == pytest.approx(0.0424264, rel=1e-5)  # ddof=1
+    assert text["mepe_mm"]["values"] == [10.0, 14.0]
+    assert rows[0]["hand_type_acc"]["mean"] is None
+
+
+def test_the_table_has_the_papers_columns_and_no_hand_type_for_htt():
+    table = table_markdown(summarise([result("none", 0, 0.5, None, 20.0), result("text", 0, 0.75, 0.5, 10.0)]), "header")
+    lines = table.splitlines()
+    assert lines[0] == "header"
+    assert "action acc. (%)" in lines[2] and "hand-type acc. (%)" in lines[2] and "MEPE (mm)" in lines[2]
+    htt = next(line for line in lines if line.startswith("| HTT"))
+    assert htt.split("|")[2].strip() == "50.0 ± 0.0" and htt.split("|")[3].strip() == "–"
+
+
+def test_every_setting_changes_the_model_config():
+    from fhtp.models.config import preset_config
+
+    base = preset_config("tiny")
+    configs = {s.key: base.replace(**s.overrides) for s in SETTINGS}
+    assert configs["none"].has_hand_type_head is False
+    assert [configs[k].hand_type_feature for k in ("aux", "probs", "text")] == ["aux", "probs", "text"]
+    for key, cue in (("text-no-image", "image"), ("text-no-pose", "pose"), ("text-no-object", "object")):
+        assert cue not in configs[key].global_cues and len(configs[key].global_cues) == 2

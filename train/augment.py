@@ -53,25 +53,28 @@ def augment_intrinsics(K: np.ndarray, aug: ClipAugment) -> np.ndarray:
 
 
 def augment_frames(frames: np.ndarray, aug: ClipAugment, num_valid: int) -> np.ndarray:
-    """frames (K, H, W, 3) uint8 RGB -> augmented copy; padding frames (after num_valid) stay zero."""
+    """frames (K, H, W, 3) uint8 RGB -> augmented copy; padding frames (after num_valid) stay zero.
+
+    All in uint8 with look-up tables: hue and saturation in HSV, then brightness and
+    contrast (about the clip's mean) in RGB.
+    """
     out = np.zeros_like(frames)
-    H, W = frames.shape[1:3]
+    if num_valid == 0:
+        return out
+    K, H, W, _ = frames.shape
     for i in range(num_valid):
-        out[i] = cv2.warpAffine(frames[i], aug.affine, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
-    x = out[:num_valid].astype(np.float32)
+        cv2.warpAffine(frames[i], aug.affine, (W, H), dst=out[i], flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+    tall = out[:num_valid].reshape(num_valid * H, W, 3)  # one image for the colour ops
     if aug.hue_deg or aug.saturation != 1.0:
-        for i in range(num_valid):
-            hsv = cv2.cvtColor(x[i] / 255.0, cv2.COLOR_RGB2HSV)
-            hsv[..., 0] = (hsv[..., 0] + aug.hue_deg) % 360.0
-            hsv[..., 1] = np.clip(hsv[..., 1] * aug.saturation, 0.0, 1.0)
-            x[i] = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB) * 255.0
-    mean = x.mean() if num_valid else 0.0
-    x = (x - mean) * aug.contrast + mean
-    x *= aug.brightness
-    np.clip(x, 0, 255, out=x)
-    y = x.astype(np.uint8)
+        hsv = cv2.cvtColor(tall, cv2.COLOR_RGB2HSV)  # uint8: H in 0..179 (2 degrees per step)
+        v = np.arange(256, dtype=np.float32)
+        lut = np.stack([(v + aug.hue_deg / 2.0) % 180.0, np.clip(v * aug.saturation, 0, 255), v], axis=-1)
+        cv2.LUT(hsv, np.round(lut).astype(np.uint8)[None], dst=hsv)
+        cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB, dst=tall)
+    mean = float(tall[::4, ::4].mean())
+    lut = np.clip(((np.arange(256, dtype=np.float32) - mean) * aug.contrast + mean) * aug.brightness, 0, 255)
+    cv2.LUT(tall, np.round(lut).astype(np.uint8), dst=tall)
     if aug.blur_sigma > 0:
         for i in range(num_valid):
-            cv2.GaussianBlur(y[i], (0, 0), aug.blur_sigma, dst=y[i])
-    out[:num_valid] = y
+            cv2.GaussianBlur(out[i], (0, 0), aug.blur_sigma, dst=out[i])
     return out

@@ -1,6 +1,7 @@
 """fhtp-synth: write a procedural egocentric hand-action benchmark in the FPHA or H2O layout."""
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -47,6 +48,7 @@ def main(fmt, out, subjects, test_subjects, seed, sequences_per_action, frame_si
                       frame_size=frame_size, actions=tuple(a.strip() for a in actions.split(",") if a.strip()) if actions else None,
                       duration_scale=duration_scale, jpeg_quality=jpeg_quality, workers=max(1, workers))
     t0 = time.perf_counter()
+    cpu0 = _cpu_seconds()
 
     def progress(done, total):
         if not quiet:
@@ -59,11 +61,18 @@ def main(fmt, out, subjects, test_subjects, seed, sequences_per_action, frame_si
     except OSError as e:
         raise click.ClickException(f"{getattr(e, 'filename', None) or out}: {e.strerror or e}") from None
     dt = time.perf_counter() - t0
+    cpu = _cpu_seconds() - cpu0
     if not quiet:
         click.echo("", err=True)
-        fps = summary["frames"] / dt
-        click.echo(f"wrote {summary['sequences']} sequences, {summary['frames']} frames to {out} in {dt:.1f} s "
-                   f"({fps:.1f} frames/s, {fps / cfg.workers:.1f} per worker)")
+        click.echo(f"wrote {summary['sequences']} sequences, {summary['frames']} frames to {out} in {dt:.1f} s: "
+                   f"{summary['frames'] / dt:.1f} frames/s wall, {summary['frames'] / max(cpu, 1e-9):.1f} frames per CPU-second "
+                   f"(per core) with {cfg.workers} worker(s)")
+
+
+def _cpu_seconds() -> float:
+    """CPU time of this process and its finished children (the worker pool)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
 
 
 if __name__ == "__main__":  # pragma: no cover

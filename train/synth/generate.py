@@ -278,7 +278,8 @@ def generate(cfg: SynthConfig, overwrite: bool = False, progress=None) -> dict:
     args = [(cfg, j, str(work)) for j in jobs]
     results: list[SeqResult] = []
     if cfg.workers > 1:
-        with get_context("fork").Pool(cfg.workers) as pool:
+        # Sequences are the unit of parallelism; each worker draws with one OpenCV thread.
+        with get_context("fork").Pool(cfg.workers, initializer=cv2.setNumThreads, initargs=(1,)) as pool:
             for k, r in enumerate(pool.imap(render_job, args, chunksize=1)):
                 results.append(r)
                 if progress:

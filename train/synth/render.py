@@ -17,9 +17,9 @@ from .scene import SequenceSim
 
 SHIFT = 4  # sub-pixel bits for cv2 drawing
 ONE = 1 << SHIFT
-TABLE_X = (-0.6, 0.6)
+TABLE_X = (-1.1, 1.1)
 TABLE_Y = (-0.24, 0.75)
-TEX_W, TEX_H = 1024, 848
+TEX_W, TEX_H = 1536, 704
 
 
 @dataclass
@@ -459,7 +459,7 @@ class SequenceRenderer:
         palm_c = self.to_cam(f, palm_w)
         palm_col = tuple(min(255.0, v * (1.06 if not dorsal_visible else 1.0)) for v in base_tone)
         knuckle_r = float(rad_px[[5, 9, 13, 17]].mean())
-        prims.append((float(palm_c[:, 2].mean()) + 0.004, _bind(self._draw_palm, _fix(self.project(palm_c)), palm_col, fixed, rad_px, knuckle_r)))
+        prims.append((float(palm_c[:, 2].mean()) + 0.004, _bind(self._draw_palm, _fix(self.project(palm_c)), palm_col, fixed, rad_px, knuckle_r, light_px)))
         elbow_at = np.array([wrist[0] + sgn * 0.07, min(wrist[1] - 0.16, -0.3), max(0.04, wrist[2] - 0.14)])
         to_el = elbow_at - wrist
         to_el /= np.linalg.norm(to_el)
@@ -484,14 +484,21 @@ class SequenceRenderer:
             prims.append((float(z[gl].mean()), _bind(self._draw_finger, fixed[gl], rads, col, light_px, nail)))
         return prims
 
-    def _draw_palm(self, img, poly, col, fixed, rad_px, knuckle_r):
+    def _draw_palm(self, img, poly, col, fixed, rad_px, knuckle_r, light_px):
         outline = tuple(v * 0.6 for v in col)
         cv2.polylines(img, [poly], True, outline, max(2, int(knuckle_r * 1.6)), cv2.LINE_AA, SHIFT)
         cv2.polylines(img, [poly], True, col, max(1, int(knuckle_r * 1.3)), cv2.LINE_AA, SHIFT)
         cv2.fillPoly(img, [poly], col, cv2.LINE_AA, SHIFT)
-        dim = tuple(v * 0.96 for v in col)
+        # A soft highlight toward the light: two shrunken, shifted copies of the outline.
+        pts = poly.reshape(-1, 2).astype(np.float64)
+        c = pts.mean(0)
+        size = float(np.abs(pts - c).max())
+        for k, gain in ((0.7, 1.06), (0.45, 1.12)):
+            q = c + (pts - c) * k + light_px / ONE * size * (1 - k) * 0.6
+            cv2.fillPoly(img, [np.round(q).astype(np.int32).reshape(-1, 1, 2)], tuple(min(255.0, v * gain) for v in col), cv2.LINE_AA, SHIFT)
+        dim = tuple(v * 0.94 for v in col)
         for j in (5, 9, 13, 17):
-            cv2.circle(img, (int(fixed[j, 0]), int(fixed[j, 1])), int(rad_px[j] * ONE), dim, -1, cv2.LINE_AA, SHIFT)
+            cv2.circle(img, (int(fixed[j, 0]), int(fixed[j, 1])), int(rad_px[j] * 0.9 * ONE), dim, -1, cv2.LINE_AA, SHIFT)
 
     def _draw_forearm(self, img, f, wrist, cuff, elbow, col, sleeve, ws):
         pc = self.to_cam(f, np.stack([wrist, cuff, elbow]))
@@ -505,13 +512,17 @@ class SequenceRenderer:
                 pc[i + 1:] = pc[i]
                 break
         uv = _fix(self.project(pc)).reshape(-1, 2)
-        rp = self.K[0, 0] * np.array([0.021, 0.024, 0.028]) * ws / pc[:, 2]
+        rp = self.K[0, 0] * np.array([0.019, 0.022, 0.026]) * ws / pc[:, 2]
         sl = tuple(min(255.0, sleeve[c] * (self._amb[c] + self._dif[c] * 0.6)) for c in range(3))
+        Lc = (self.light.direction @ self.sim.camera.rot_wc[f])[:2] * ONE
         for a, b, c_ in ((1, 2, sl), (0, 1, col)):
             thick = int(max(2, rp[a] + rp[b]))
             pa, pb = (int(uv[a, 0]), int(uv[a, 1])), (int(uv[b, 0]), int(uv[b, 1]))
             cv2.line(img, pa, pb, tuple(v * 0.6 for v in c_), thick + 2, cv2.LINE_AA, SHIFT)
             cv2.line(img, pa, pb, c_, thick, cv2.LINE_AA, SHIFT)
+            o = Lc * (thick * 0.22)
+            cv2.line(img, (int(pa[0] + o[0]), int(pa[1] + o[1])), (int(pb[0] + o[0]), int(pb[1] + o[1])),
+                     tuple(min(255.0, v * 1.1) for v in c_), max(1, thick // 3), cv2.LINE_AA, SHIFT)
 
     def _draw_finger(self, img, pts, rads, col, light_px, nail):
         """pts (n, 2) fixed-point joint positions, rads (n,) pixel radii; thick lines have round caps."""

@@ -89,10 +89,19 @@ class GraphChain:
         self.k = segment_length
         self.local_outputs = output_names(LOCAL, has_hand_type)
 
-    def encode(self, frames: np.ndarray) -> np.ndarray:
-        """frames (B, K, H, W, 3) -> features (B, K, C)."""
+    def encode(self, frames: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+        """frames (B, K, H, W, 3) -> features (B, K, C). Given valid (B, K), only real frames are
+        encoded and padding gets zero features (nothing real depends on them: padded keys are
+        masked, and a segment's always-attended first frame is real whenever the segment is)."""
         B, K = frames.shape[:2]
-        (feature,) = run_batched(self.encoder, {"image": frames.reshape(B * K, *frames.shape[2:])}, ENCODER_CHUNK)
+        flat = frames.reshape(B * K, *frames.shape[2:])
+        if valid is None:
+            (feature,) = run_batched(self.encoder, {"image": flat}, ENCODER_CHUNK)
+            return feature.reshape(B, K, -1)
+        keep = valid.reshape(-1)
+        (real,) = run_batched(self.encoder, {"image": flat[keep]}, ENCODER_CHUNK)
+        feature = np.zeros((B * K, real.shape[-1]), np.float32)
+        feature[keep] = real
         return feature.reshape(B, K, -1)
 
     def local_step(self, features: np.ndarray, valid: np.ndarray, intrinsics: np.ndarray) -> dict[str, np.ndarray]:

@@ -2,8 +2,8 @@
 
 Encoder: quant_pre_process, then static QDQ quantization (u8 activations, s8 per-channel
 weights) calibrated on frames from a CalibrationSource. Transformers (local, global): three
-candidates are measured -- FP32 as is, dynamic INT8 MatMul, static QDQ (calibrated on the
-FP32 graphs' own inputs for the calibration frames) -- and the fastest one whose outputs
+candidates are measured -- FP32 as is, dynamic INT8 MatMul, static QDQ of the MatMuls
+(calibrated on the FP32 graphs' own inputs for the calibration frames) -- and the fastest one whose outputs
 stay within QUALITY_BOUNDS of FP32 on the same inputs is kept, provided it is at least
 MIN_SPEEDUP faster than FP32; the manifest records every measurement and why the winner won.
 The hand-type text table is never quantized (its Gather is excluded).
@@ -15,6 +15,8 @@ frame, and the joint displacement / MEPE change in mm.
 """
 from __future__ import annotations
 
+import contextlib
+import logging
 import shutil
 import tempfile
 import time
@@ -38,6 +40,9 @@ VALIDATION_CLIPS = 8
 CALIBRATION_SEED = 4242
 VALIDATION_SEED = 9191
 TIMING_RUNS = 25
+# The transformers' static candidate quantizes their matrix products, like the dynamic one;
+# LayerNorm, Softmax and the element-wise ops stay in float.
+TRANSFORMER_QDQ_OPS = ["MatMul", "Gemm"]
 MIN_SPEEDUP = 1.10  # a quantized transformer must be this much faster than FP32 to be kept
 # A transformer candidate is acceptable when, against FP32 on the same inputs:
 QUALITY_BOUNDS = {"action_agreement": 0.99, "hand_type_agreement": 0.99, "object_agreement": 0.99,
@@ -97,17 +102,31 @@ def pre_process(src: Path, dst: Path) -> None:
     quant_pre_process(str(src), str(dst), skip_symbolic_shape=False)
 
 
+@contextlib.contextmanager
+def quiet_quantizer():
+    """onnxruntime.quantization reports through the root logger (e.g. per-channel axis notes on
+    1-D weights it then quantizes per tensor); a CLI user needs none of it."""
+    root = logging.getLogger()
+    level = root.level
+    root.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        root.setLevel(level)
+
+
 def quantize_qdq(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]], settings: QuantSettings,
-                 exclude: list[str] | None = None) -> None:
-    """Static QDQ quantization of `src` (pre-processed first) calibrated on `feeds`."""
+                 exclude: list[str] | None = None, op_types: list[str] | None = None) -> None:
+    """Static QDQ quantization of `src` (pre-processed first) calibrated on `feeds`; op_types None
+    quantizes every op type the tool supports."""
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
 
     stride = min(CALIBRATION_STRIDE, len(feeds))
     feeds = feeds[:len(feeds) - len(feeds) % stride]  # the strided calibration takes whole passes
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, quiet_quantizer():
         pre = Path(tmp) / "pre.onnx"
         pre_process(src, pre)
-        quantize_static(str(pre), str(dst), _reader(feeds), quant_format=QuantFormat.QDQ,
+        quantize_static(str(pre), str(dst), _reader(feeds), quant_format=QuantFormat.QDQ, op_types_to_quantize=op_types,
                         per_channel=settings.per_channel, reduce_range=settings.reduce_range,
                         activation_type=getattr(QuantType, settings.activation_type),
                         weight_type=getattr(QuantType, settings.weight_type),
@@ -119,7 +138,7 @@ def quantize_dynamic_matmul(src: Path, dst: Path) -> None:
     """Dynamic INT8 MatMul (weights s8, activations quantized at run time)."""
     from onnxruntime.quantization import QuantType, quantize_dynamic
 
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, quiet_quantizer():
         pre = Path(tmp) / "pre.onnx"
         pre_process(src, pre)
         quantize_dynamic(str(pre), str(dst), op_types_to_quantize=["MatMul"], weight_type=QuantType.QInt8,
@@ -160,9 +179,10 @@ def prefix_valid(valid: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(rows), np.asarray(masks)
 
 
-def chain_outputs(chain: GraphChain, clips: ClipBatch) -> dict[str, np.ndarray]:
-    """The chain's local outputs on the clips plus action_prob at every action update."""
-    out = {"feature": chain.encode(clips.frames)}
+def chain_outputs(chain: GraphChain, clips: ClipBatch, features: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The chain's outputs on the real frames of `clips` (padding is not encoded): features,
+    the local outputs, and action_prob at every action update. `features` (B, K, C) skips the encoder."""
+    out = {"feature": chain.encode(clips.frames, clips.valid) if features is None else features}
     out.update(chain.local_step(out["feature"], clips.valid, clips.intrinsics))
     rows, masks = prefix_valid(clips.valid, chain.k)
     out["update_action_prob"] = chain.global_step(out["token"][rows], masks)
@@ -260,7 +280,7 @@ def quantize_bundle(model: FHTP, folder: Path, manifest: Manifest, calibration: 
     out8 = chain_outputs(chain8, val_clips)
     encoder_only = GraphChain(enc8, sessions32["local"], sessions32["global"], cfg.segment_length, has_type)
     figures = agreement(out8, ref32, val_clips)
-    figures["encoder_int8_only"] = agreement(chain_outputs(encoder_only, val_clips), ref32, val_clips)
+    figures["encoder_int8_only"] = agreement(chain_outputs(encoder_only, val_clips, out8["feature"]), ref32, val_clips)
     mepe32, mepe8 = mepe_mm(ref32["joints3d"], val_clips), mepe_mm(out8["joints3d"], val_clips)
     figures["mepe_fp32_mm"], figures["mepe_int8_mm"] = mepe32, mepe8
     figures["mepe_change_mm"] = None if mepe32 is None else mepe8 - mepe32
@@ -290,8 +310,8 @@ def choose_transformer(graph: str, src: Path, dst: Path, calib_feeds: list[dict[
         candidates = {"fp32": src}
         errors = {}
         for method, make in (("dynamic", lambda p: quantize_dynamic_matmul(src, p)),
-                             ("qdq", lambda p: quantize_qdq(src, p, calib_feeds, settings,
-                                                            exclude=table_readers(src)))):
+                             ("qdq", lambda p: quantize_qdq(src, p, calib_feeds, settings, exclude=table_readers(src),
+                                                            op_types=TRANSFORMER_QDQ_OPS))):
             path = Path(tmp) / f"{method}.onnx"
             try:
                 make(path)
@@ -350,7 +370,7 @@ def _clips_from_frames(frames: np.ndarray, cfg, camera: dict) -> ClipBatch:
 
 
 def _local_feeds(chain: GraphChain, clips: ClipBatch) -> list[dict[str, np.ndarray]]:
-    features = chain.encode(clips.frames)  # (B, K, C)
+    features = chain.encode(clips.frames, clips.valid)  # (B, K, C)
     B, K = clips.valid.shape
     k = chain.k
     feeds = []

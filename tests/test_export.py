@@ -409,3 +409,22 @@ def test_cli_refuses_a_calibration_folder_without_images(tmp_path):
     code, out = run_cli(["--preset", "tiny", "--random-init", "--out", tmp_path / "b", "--int8", "--calib", empty])
     assert_one_line_failure(code, out, str(empty), "no images")
     assert not (tmp_path / "b").exists()
+
+
+def test_parity_out_of_bounds_fails_the_export_and_leaves_no_bundle(one_hand, tmp_path, monkeypatch):
+    import fhtp.export.exporter as exporter
+    from fhtp.export.parity import Tolerance
+
+    monkeypatch.setattr(exporter, "Tolerance", lambda: Tolerance(rtol=0.0, atol=1e-12))  # nothing is that exact
+    with pytest.raises(ExportError, match="parity out of bounds"):
+        export_model(one_hand.model, tmp_path / "b")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_verify_refuses_a_manifest_edited_after_export(one_hand, tmp_path):
+    bundle = copy_bundle(one_hand.folder, tmp_path / "b")
+    data = json.loads((bundle / MANIFEST_NAME).read_text())
+    data["labels"]["actions"][0] = "something else"
+    (bundle / MANIFEST_NAME).write_text(json.dumps(data))
+    result = CliRunner().invoke(export_cli, ["--verify", str(bundle)])
+    assert result.exit_code != 0 and "differ" in result.output

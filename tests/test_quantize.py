@@ -174,3 +174,9 @@ def test_verify_refuses_an_int8_bundle_with_a_changed_int8_graph(int8, tmp_path)
     path.write_bytes(bytes(data))
     result = CliRunner().invoke(export_cli, ["--verify", str(bundle)])
     assert result.exit_code != 0 and "encoder_int8.onnx" in result.output
+
+
+def test_verify_accepts_the_intact_int8_bundle(int8):
+    result = CliRunner().invoke(export_cli, ["--verify", str(int8.folder)])
+    assert result.exit_code == 0, result.output
+    assert "fp32, int8" in result.output

@@ -65,6 +65,9 @@ def main(checkpoint, out, force, int8, calib, preset, random_init, overrides, se
                 verify_checkpoint)
     except _user_errors() as e:
         raise click.ClickException(str(e)) from None
+    except OSError as e:  # disk full, permissions, ... while writing: the partial folder is already gone
+        where = f"{e.filename}: " if e.filename else ""
+        raise click.ClickException(f"{where}{e.strerror or e}; no bundle written") from None
     except KeyboardInterrupt:
         click.echo("fhtp-export: interrupted; no bundle written", err=True)
         sys.exit(130)

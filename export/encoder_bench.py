@@ -3,8 +3,8 @@ torchvision-style ResNet-18 export, under the ONNX Runtime session settings that
 
     python -m fhtp.export.encoder_bench [--preset paper-fpha] [--threads 2] [--runs 60] [--out FILE.json]
 
-All sessions are timed in one process with their runs interleaved, so machine load hits
-every variant alike; each variant reports median, p95 and min over `runs` after warm-up,
+All sessions are timed in one process with their runs interleaved (in a fresh random order
+each round), so machine load hits every variant alike; each variant reports median, p95 and min over `runs` after warm-up,
 batch 1. The baseline is torchvision's resnet18 (random init, float NCHW input, classifier
 included), exported with the same exporter: what "plain ResNet-18 in ORT" means.
 """
@@ -84,10 +84,12 @@ def measure(paths: dict[str, Path], height: int, width: int, runs: int, threads:
         for _ in range(5):
             s.run(None, feeds[v.graph])
     times = [[] for _ in chosen]
+    order = list(range(len(chosen)))
     for _ in range(runs):
-        for i, (s, v) in enumerate(zip(sessions, chosen)):
+        rng.shuffle(order)  # no variant always runs right after the same neighbour
+        for i in order:
             t = time.perf_counter()
-            s.run(None, feeds[v.graph])
+            sessions[i].run(None, feeds[chosen[i].graph])
             times[i].append((time.perf_counter() - t) * 1e3)
     return [{"variant": v.name, "graph": v.graph, "threads": v.threads, "opt_level": v.opt_level, "spinning": v.spinning,
              "median_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)), "min_ms": float(np.min(t))}

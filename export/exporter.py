@@ -77,8 +77,11 @@ def _export_bundle(model: FHTP, labels: Labels, taxonomy: Taxonomy, out_dir: Pat
         f"{cfg.num_hands} hand{'s' if cfg.num_hands > 1 else ''}, hand type {cfg.hand_type_feature}, "
         f"k={cfg.segment_length} K={cfg.clip_length}) -> {out_dir}")
 
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".partial", dir=out_dir.parent))
+    try:
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        work = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".partial", dir=out_dir.parent))
+    except OSError as e:
+        raise ExportError(f"{out_dir}: cannot write the bundle there ({e.strerror or e})") from None
     try:
         for spec in GRAPHS:
             t = time.perf_counter()

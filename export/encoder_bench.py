@@ -1,5 +1,6 @@
-"""The export's encoder targets, measured: our encoder graph (FP32 and INT8) against a plain
-torchvision-style ResNet-18 export, under the ONNX Runtime session settings that matter.
+"""The export's latency targets, measured: our encoder graph (FP32 and INT8) against a plain
+torchvision-style ResNet-18 export, and all three graphs under the ONNX Runtime session
+settings that matter (optimisation level, spinning, threads).
 
     python -m fhtp.export.encoder_bench [--preset paper-fpha] [--threads 2] [--runs 60] [--out FILE.json]
 
@@ -25,58 +26,84 @@ from .sessions import make_session
 
 @dataclass(frozen=True)
 class Variant:
-    name: str
-    graph: str  # "baseline", "fp32", "int8"
+    graph: str  # a key of GRAPH_NAMES
     opt_level: str = "all"
     spinning: bool = True
     threads: int = 2
 
+    @property
+    def name(self) -> str:
+        parts = [GRAPH_NAMES[self.graph]]
+        if self.opt_level != "all":
+            parts.append(f"opt {self.opt_level}")
+        if not self.spinning:
+            parts.append("spinning off")
+        return ", ".join(parts)
+
+
+GRAPH_NAMES = {"baseline": "torchvision resnet18 fp32", "encoder_fp32": "fhtp encoder fp32",
+               "encoder_int8": "fhtp encoder int8 (QDQ)", "local_fp32": "fhtp local fp32",
+               "local_int8": "fhtp local int8 (dynamic MatMul)", "global_fp32": "fhtp global fp32",
+               "global_int8": "fhtp global int8 (dynamic MatMul)"}
+
 
 def variants(threads: int) -> list[Variant]:
-    """The comparison (baseline vs ours at the defaults) and the settings sweep."""
-    out = [Variant("torchvision resnet18 fp32", "baseline", threads=threads),
-           Variant("fhtp encoder fp32", "fp32", threads=threads),
-           Variant("fhtp encoder int8", "int8", threads=threads)]
-    for graph in ("fp32", "int8"):
-        out += [Variant(f"fhtp encoder {graph}, spinning off", graph, spinning=False, threads=threads),
-                Variant(f"fhtp encoder {graph}, opt extended", graph, opt_level="extended", threads=threads),
-                Variant(f"fhtp encoder {graph}, opt basic", graph, opt_level="basic", threads=threads)]
-    if threads != 1:
-        out += [Variant(f"fhtp encoder {graph}, 1 thread", graph, threads=1) for graph in ("fp32", "int8")]
+    """The comparison (baseline vs ours at the defaults), then per graph of ours the settings sweep:
+    optimisation level, spinning, and 1 thread."""
+    out = [Variant(g, threads=threads) for g in GRAPH_NAMES]
+    for graph in list(GRAPH_NAMES)[1:]:
+        out += [Variant(graph, spinning=False, threads=threads), Variant(graph, opt_level="extended", threads=threads),
+                Variant(graph, opt_level="basic", threads=threads)]
+        if threads != 1:
+            out.append(Variant(graph, threads=1))
     return out
 
 
-def export_graphs(preset: str, folder: Path, calibration_frames: int) -> dict[str, Path]:
-    """The three ONNX files the comparison runs: baseline, our FP32 encoder, our INT8 encoder."""
+def export_graphs(preset: str, folder: Path, calibration_frames: int) -> tuple[dict[str, Path], object]:
+    """The ONNX files the comparison runs (random-init model of `preset`) and the model's config."""
     import torch
     import torchvision
 
     from fhtp.models.config import preset_config
     from fhtp.models.network import FHTP
 
-    from .graphs import quiet_exporter, export_graph
+    from .graphs import export_graph, quiet_exporter
     from .inputs import generated_frames
-    from .quantize import QuantSettings, quantize_qdq
+    from .quantize import QuantSettings, quantize_dynamic_matmul, quantize_qdq
 
     cfg = preset_config(preset)
     torch.manual_seed(0)
     model = FHTP(cfg).eval()
-    paths = {"fp32": folder / "encoder.onnx", "int8": folder / "encoder_int8.onnx", "baseline": folder / "resnet18.onnx"}
-    export_graph(model, "encoder", paths["fp32"])
+    paths = {key: folder / f"{key}.onnx" for key in GRAPH_NAMES}
+    for graph in ("encoder", "local", "global"):
+        export_graph(model, graph, paths[f"{graph}_fp32"])
     frames, _ = generated_frames(cfg, calibration_frames, seed=0)
-    quantize_qdq(paths["fp32"], paths["int8"], [{"image": f[None]} for f in frames], QuantSettings())
+    quantize_qdq(paths["encoder_fp32"], paths["encoder_int8"], [{"image": f[None]} for f in frames], QuantSettings())
+    for graph in ("local", "global"):
+        quantize_dynamic_matmul(paths[f"{graph}_fp32"], paths[f"{graph}_int8"])
     baseline = torchvision.models.resnet18().eval()
     with quiet_exporter(), torch.no_grad():
         torch.onnx.export(baseline, (torch.randn(1, 3, cfg.input_height, cfg.input_width),), str(paths["baseline"]),
                           input_names=["x"], output_names=["logits"], opset_version=18, dynamo=False)
-    return paths
+    return paths, cfg
 
 
-def measure(paths: dict[str, Path], height: int, width: int, runs: int, threads: int) -> list[dict]:
+def feeds_for(cfg, rng: np.random.Generator) -> dict[str, dict[str, np.ndarray]]:
+    image = {"image": rng.integers(0, 256, (1, cfg.input_height, cfg.input_width, 3), dtype=np.uint8)}
+    fx = float(cfg.input_width)
+    local = {"feature": rng.standard_normal((1, cfg.segment_length, cfg.d_model)).astype(np.float32),
+             "valid": np.ones((1, cfg.segment_length), bool),
+             "intrinsics": np.array([[[fx, 0, cfg.input_width / 2], [0, fx, cfg.input_height / 2], [0, 0, 1]]], np.float32)}
+    global_ = {"token": rng.standard_normal((1, cfg.clip_length, cfg.d_model)).astype(np.float32),
+               "valid": np.ones((1, cfg.clip_length), bool)}
+    return {"baseline": {"x": rng.standard_normal((1, 3, cfg.input_height, cfg.input_width)).astype(np.float32)},
+            "encoder_fp32": image, "encoder_int8": image, "local_fp32": local, "local_int8": local,
+            "global_fp32": global_, "global_int8": global_}
+
+
+def measure(paths: dict[str, Path], cfg, runs: int, threads: int) -> list[dict]:
     rng = np.random.default_rng(0)
-    feeds = {"baseline": {"x": rng.standard_normal((1, 3, height, width)).astype(np.float32)},
-             "fp32": {"image": rng.integers(0, 256, (1, height, width, 3), dtype=np.uint8)}}
-    feeds["int8"] = feeds["fp32"]
+    feeds = feeds_for(cfg, rng)
     chosen = variants(threads)
     sessions = [make_session(paths[v.graph], threads=v.threads, opt_level=v.opt_level, spinning=v.spinning)
                 for v in chosen]
@@ -116,10 +143,12 @@ def machine() -> dict:
 
 def markdown(rows: list[dict]) -> str:
     base = next(r for r in rows if r["graph"] == "baseline")
-    lines = ["| variant | threads | median ms | p95 ms | min ms | vs baseline (median) |", "|---|---|---|---|---|---|"]
+    lines = ["| variant | threads | median ms | p95 ms | min ms | median vs plain ResNet-18 |",
+             "|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['variant']} | {r['threads']} | {r['median_ms']:.1f} | {r['p95_ms']:.1f} | {r['min_ms']:.1f} | "
-                     f"{r['median_ms'] / base['median_ms']:.2f}x |")
+        ratio = f"{r['median_ms'] / base['median_ms']:.2f}x" if r["graph"].startswith(("encoder", "baseline")) else ""
+        lines.append(f"| {r['variant']} | {r['threads']} | {r['median_ms']:.2f} | {r['p95_ms']:.2f} | {r['min_ms']:.2f} "
+                     f"| {ratio} |")
     return "\n".join(lines)
 
 
@@ -130,13 +159,10 @@ def markdown(rows: list[dict]) -> str:
 @click.option("--calibration-frames", type=int, default=32, show_default=True)
 @click.option("--out", type=click.Path(path_type=Path), default=None, help="Write the figures as JSON here.")
 def main(preset: str, threads: int, runs: int, calibration_frames: int, out: Path | None) -> None:
-    """Time the encoder graphs against plain ResNet-18 and print a Markdown table."""
-    from fhtp.models.config import preset_config
-
-    cfg = preset_config(preset)
+    """Time the graphs (the encoder against plain ResNet-18) and print a Markdown table."""
     with tempfile.TemporaryDirectory() as tmp:
-        paths = export_graphs(preset, Path(tmp), calibration_frames)
-        rows = measure(paths, cfg.input_height, cfg.input_width, runs, threads)
+        paths, cfg = export_graphs(preset, Path(tmp), calibration_frames)
+        rows = measure(paths, cfg, runs, threads)
     result = {"preset": preset, "input": [cfg.input_width, cfg.input_height], "runs": runs, "batch": 1,
               "machine": machine(), "rows": rows}
     click.echo(markdown(rows))

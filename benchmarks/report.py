@@ -75,6 +75,12 @@ def markdown(report: dict) -> str:
                       [[name.replace("_", " "), _f(p["kernel_ms_per_call"]),
                         ", ".join(f"{o['op']} {100 * o['share']:.0f} %" for o in p["ops"][:4])]
                        for name, p in prof.items()])
+        conv_rows = [[name.replace("_", " "), c["kernel"], _pct(c["share"]), _f(c["ms_per_call"]), _f(c["gflop_per_call"], 3),
+                      _f(c["achieved_gops"], 0)] for name, p in prof.items() for c in p.get("convs", [])]
+        if conv_rows:
+            out += ["Convolutions by kernel shape (throughput from the shapes ORT records per node):", ""]
+            out += _table(["graph", "kernel", "share of kernel time", "ms per call", "GFLOP per call", "G(FL)OP/s"],
+                          conv_rows)
 
     e2e = report["end_to_end"]
     runs = e2e.get("file", []) + e2e.get("live", [])

@@ -542,7 +542,10 @@ def _graph_note(report: dict, graph: str, precision: str, median_ms: float) -> s
     if not prof:
         return ""
     top = ", ".join(f"{o['op']} {100 * o['share']:.0f} %" for o in prof["ops"][:3])
-    return f"ORT kernel time {prof['kernel_ms_per_call']:.1f} ms of the {median_ms:.1f} ms median; {top}"
+    convs = "; ".join(f"{c['kernel']} convs {100 * c['share']:.0f} % of the time at {c['achieved_gops']:.0f} G(FL)OP/s"
+                      for c in prof.get("convs", [])[:3] if c.get("achieved_gops"))
+    return (f"ORT kernel time {prof['kernel_ms_per_call']:.1f} ms of the {median_ms:.1f} ms median; {top}"
+            + (f"; {convs}" if convs else ""))
 
 
 def _shares_note(r: dict) -> str:

@@ -81,6 +81,17 @@ def test_profile_splits_each_graphs_kernel_time_by_operator_type(quick):
         assert 0 < sum(o["share"] for o in prof["ops"]) <= 1 + 1e-6
 
 
+def test_profile_counts_every_encoder_convolution_flop(quick):
+    report = quick[1]
+    flops = report["cost"]["graphs"]["encoder"]["flops"] / 1e9
+    for precision in ("fp32", "int8"):
+        convs = report["profile"]["graphs"][f"encoder_{precision}"]["convs"]
+        assert convs and all(positive(c["achieved_gops"]) for c in convs)
+        # The exporter's count also has the projection matmul; ORT's blocked layout pads small
+        # channel counts to 16, so it executes somewhat more than the model's own FLOPs.
+        assert 0.8 * flops <= sum(c["gflop_per_call"] for c in convs) <= 2.0 * flops
+
+
 def test_costs_come_from_the_manifest_for_each_graph(quick):
     cost = quick[1]["cost"]
     assert cost["source"].startswith("manifest")

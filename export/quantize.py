@@ -36,7 +36,7 @@ from .parity import GraphChain
 from .sessions import make_session
 
 CALIBRATION_FRAMES = 64
-VALIDATION_CLIPS = 8
+VALIDATION_CLIPS = 32  # the held-out subject has ~2 clips per action of the generated set
 CALIBRATION_SEED = 4242
 VALIDATION_SEED = 9191
 TIMING_RUNS = 25

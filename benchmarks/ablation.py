@@ -6,6 +6,12 @@ and MEPE, as Markdown and JSON.
 
     python -m fhtp.benchmarks.ablation --root /work/data/synth-fpha --out /work/runs/ablation
 
+Sizing for 2 CPU cores (21 runs in about 60-90 minutes): a run must stay near 3-4 minutes,
+so use a shorter schedule (--epochs), and if the model does not learn in that budget a
+smaller input (--set input_width=96 --set input_height=54 --set pose_scale_px=20
+--set depth_scale=0.0005 keeps the pose parameterisation's units) and/or a benchmark of
+the ambiguous action pairs (fhtp-synth --actions ...); the table header records all of it.
+
 Every run writes its own run directory and result.json; an interrupted ablation started
 again with the same --out skips the runs already finished.
 """
@@ -144,9 +150,14 @@ def table_markdown(rows: list[dict], header: str) -> str:
 @click.option("--batch-size", type=click.IntRange(min=1), help="Default: the preset's.")
 @click.option("--workers", type=click.IntRange(min=0), default=1, show_default=True)
 @click.option("--cache-dir", type=click.Path(file_okay=False))
+@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
+              help="PyTorch CPU threads (on shared cores one is often faster than two).")
 def main(data_kind, root, out_dir, seeds, setting_keys, preset, overrides, epochs, lr_step_epochs,
-         batch_size, workers, cache_dir):
+         batch_size, workers, cache_dir, threads):
     """Train and evaluate every (setting, seed); write ablation.md and ablation.json into --out."""
+    import torch
+
+    torch.set_num_threads(threads)
     from fhtp.models.config import ConfigError, preset_config
     from fhtp.train.cli import user_errors
     from fhtp.train.experiment import DataSpec, open_split, prepare_data

@@ -63,7 +63,8 @@ def augment_frames(frames: np.ndarray, aug: ClipAugment, num_valid: int) -> np.n
         return out
     K, H, W, _ = frames.shape
     for i in range(num_valid):
-        cv2.warpAffine(frames[i], aug.affine, (W, H), dst=out[i], flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+        # Uncovered borders stay black: a reflected border would mirror the hand into a second, unlabelled one.
+        cv2.warpAffine(frames[i], aug.affine, (W, H), dst=out[i], flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     tall = out[:num_valid].reshape(num_valid * H, W, 3)  # one image for the colour ops
     if aug.hue_deg or aug.saturation != 1.0:
         hsv = cv2.cvtColor(tall, cv2.COLOR_RGB2HSV)  # uint8: H in 0..179 (2 degrees per step)

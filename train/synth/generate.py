@@ -137,7 +137,7 @@ def simulate(cfg: SynthConfig, job: Job) -> tuple[SequenceSim, np.random.Generat
     if cfg.duration_scale != 1.0:
         subject = Subject(subject.index, subject.shape, subject.skin, subject.sleeve, subject.speed / cfg.duration_scale,
                           subject.style, subject.camera_offset)
-    sim = simulate_sequence(cfg.action_specs[job.action], subject, rng, cfg.format == "h2o")
+    sim = simulate_sequence(cfg.action_specs[job.action], subject, rng)
     return sim, rng
 
 
@@ -221,8 +221,8 @@ def render_job(args: tuple[SynthConfig, Job, str]) -> SeqResult:
     start_act = max(0, P["reach"][0] - int(rng.integers(0, 4)))
     end_act = min(T - 1, P["open"][1] + int(rng.integers(0, 6)))
     rel_scene = f"subject{job.subject}/{scene}"
-    return SeqResult(rel_scene, job.subject, job.action, scene, "", T, types, (start_act, end_act),
-                     extra={"sim": None, "writer": _write_h2o_sequence(cfg, job, out, rel_scene, renderer, cam, rng, start_act, end_act)})
+    folder = _write_h2o_sequence(cfg, job, out, rel_scene, renderer, cam, rng, start_act, end_act)
+    return SeqResult(rel_scene, job.subject, job.action, scene, "", T, types, (start_act, end_act), extra={"folder": folder})
 
 
 def _write_h2o_sequence(cfg, job, out, rel_scene, renderer, cam, rng, start_act, end_act):
@@ -305,12 +305,10 @@ def generate(cfg: SynthConfig, overwrite: bool = False, progress=None) -> dict:
 
 def _finish_fpha(cfg: SynthConfig, work: Path, results: list[SeqResult]) -> None:
     specs = cfg.action_specs
-    objects = object_names(specs)
     lines = ["action_id action_name object_name object_pose scenario"]
     for i, a in enumerate(specs):
         lines.append(f"{i + 1} {a.name} {a.object} 0 {SCENARIOS.get(a.object, 'kitchen')}")
     (work / fpha.INFO_FILE).write_text("\n".join(lines) + "\n", encoding="utf-8")
-    del objects
     train = [r for r in results if split_of(cfg, r.subject, None) == "train"]
     test = [r for r in results if split_of(cfg, r.subject, None) == "test"]
     body = [f"Training {len(train)}"] + [f"{r.rel} {r.action}" for r in train] + [f"Test {len(test)}"] + [f"{r.rel} {r.action}" for r in test]
@@ -325,12 +323,11 @@ def _finish_h2o(cfg: SynthConfig, work: Path, results: list[SeqResult]) -> None:
         key = r.rel
         num = counters[key]
         counters[key] += 1
-        tmp = Path(r.extra.pop("writer"))
+        tmp = Path(r.extra.pop("folder"))
         final = work / key / str(num)
         os.replace(tmp, final)
         r.rel = f"{key}/{num}"
         r.column = str(num)
-        r.extra.pop("sim", None)
         split = split_of(cfg, r.subject, r.row)
         a, b = r.segment
         label = [str(r.action + 1)] if split != "test" else []
@@ -403,6 +400,8 @@ def summary_markdown(s: dict) -> str:
              f"{s['subjects']} subjects (test: {', '.join(map(str, s['test_subjects']))}), "
              f"{s['sequences_per_action']} sequences per action and subject, {s['sequences']} sequences, "
              f"{s['frames']} frames at {s['frame_size'][0]}x{s['frame_size'][1]}, {s['fps']:g} fps.", "",
+             *([f"FPHA has no validation list: the loaders' val split takes every {fpha.VAL_EVERY}th Training sequence "
+                "of each action out of train (trainval keeps them all).", ""] if s["format"] == "fpha" else []),
              "| action | object | " + " | ".join(f"{x} clips" for x in splits) + " | frames |",
              "|---|---|" + "---:|" * (len(splits) + 1)]
     for a, o in zip(s["actions"], s["action_objects"]):

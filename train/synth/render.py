@@ -147,7 +147,8 @@ class SequenceRenderer:
         self.blur_sigma = float(rng.choice([0.0, 0.0, rng.uniform(0.4, 1.1)])) * self.scale
         self.noise_std = float(rng.uniform(1.0, 4.0))
         # The background is drawn at half resolution (it is out of focus anyway) and upscaled.
-        self.bw, self.bh = max(16, self.w // 2), max(16, self.h // 2)
+        self.bw = max(16, min(self.w // 2, 640))
+        self.bh = max(16, int(round(self.h * self.bw / self.w)))
         self.bK = self.K.copy()
         self.bK[0] *= self.bw / self.w
         self.bK[1] *= self.bh / self.h
@@ -580,7 +581,10 @@ class SequenceRenderer:
                 x0, y0, x1, y1 = max(0, x0), max(0, y0), min(self.w, x1), min(self.h, y1)
                 if x1 - x0 > L and y1 - y0 > L:
                     img[y0:y1, x0:x1] = cv2.filter2D(img[y0:y1, x0:x1], -1, k)
-        if self.blur_sigma > 0.05:
+        if self.blur_sigma > 1.5:  # large frames: a stack blur costs the same for any radius
+            k = int(round(self.blur_sigma * 2.5)) | 1
+            img[:] = cv2.stackBlur(img, (k, k))
+        elif self.blur_sigma > 0.05:
             cv2.GaussianBlur(img, (0, 0), self.blur_sigma, dst=img)
         ox, oy = self.rng_frame.integers(0, 16, 2)
         cv2.add(img, self.noise_pos[oy:oy + self.h, ox:ox + self.w], dst=img)

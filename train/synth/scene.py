@@ -6,7 +6,7 @@ behind the table, looking down at the workspace, with smooth head jitter.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -83,7 +83,6 @@ class SequenceSim:
     obj: ObjectTrack
     phases: list[tuple[str, int, int]]  # (name, first frame, end frame exclusive)
     grasp_types: tuple[str, str]  # the sequence's grasp and manipulation types (right hand)
-    extra: dict = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------- small maths
@@ -197,13 +196,6 @@ def align_wrist(R: np.ndarray, anchor: np.ndarray, axis: np.ndarray, approach: n
     return rotation_matrix(axis, ang) @ R
 
 
-@dataclass
-class Keyframe:
-    frame: int
-    rot: np.ndarray
-    wrist: np.ndarray
-
-
 def rest_pose(rng: np.random.Generator, left: bool, in_view: bool) -> tuple[np.ndarray, np.ndarray]:
     side = -1.0 if left else 1.0
     if in_view:
@@ -219,8 +211,9 @@ def rest_pose(rng: np.random.Generator, left: bool, in_view: bool) -> tuple[np.n
 
 
 # ---------------------------------------------------------------- the simulation
-def simulate_sequence(action: ActionSpec, subject: Subject, rng: np.random.Generator, two_hands_annotated: bool) -> SequenceSim:
-    """Draw one sequence of `action` by `subject`. All randomness comes from rng."""
+def simulate_sequence(action: ActionSpec, subject: Subject, rng: np.random.Generator) -> SequenceSim:
+    """Draw one sequence of `action` by `subject` (both hands; the FPHA layout annotates only
+    the right one). All randomness comes from rng."""
     obj = sample_object(action.object, rng)
     speed = subject.speed * rng.uniform(0.9, 1.1)
 
@@ -414,8 +407,6 @@ def simulate_sequence(action: ActionSpec, subject: Subject, rng: np.random.Gener
             for f in range(n_frames):
                 p_rot[f] = o_rots[f]
                 p_pos[f] = o_poss[f] + o_rots[f] @ cap_home
-    elif cap_idx is not None:
-        pass
     if action.motion == "squeeze" and obj.soft:
         a, b = P["manipulate"]
         sq = np.array([oscillation(grip_m.spec, (f - a) / FPS, ph_phase) for f in range(a, b)])

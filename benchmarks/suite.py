@@ -372,6 +372,8 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
     for t in report["targets"]:
         log(f"  target {t['name']}: {t['measured']} (wanted {t['wanted']}) -> "
             f"{'met' if t['met'] else 'MISSED' if t['met'] is False else 'n/a'}")
+    for line in report["skipped"]:
+        log(f"  skipped: {line}")
     log(f"report: {options.out}")
     return report
 

@@ -188,7 +188,8 @@ def plot_scaling(report: dict, path: Path) -> Path:
         if upd:
             b.plot([p["x"] for p in upd], [p["update_ms"] for p in upd], "s--", label="engine update (k frames + local + global)")
     b.set_xlabel("clip length K (tokens)")
-    b.set_ylabel("ms")
+    b.set_ylabel("ms (log)")
+    b.set_yscale("log")
     b.set_title("global transformer vs K", fontsize=10)
     b.legend(fontsize=8)
     b.grid(True, alpha=0.3)

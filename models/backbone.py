@@ -16,7 +16,7 @@ class BackboneWeightsError(ConfigError):
 
 
 def create_backbone(cfg: FHTPConfig) -> nn.Module:
-    """The timm model named by cfg.backbone, without its classifier.
+    """The timm model named by cfg.backbone, without its classifier and head.
 
     cfg.backbone_pretrained: None (random init), a local weights file, or "cache"
     (timm's local Hugging Face cache, never the network).
@@ -26,36 +26,66 @@ def create_backbone(cfg: FHTPConfig) -> nn.Module:
     if not timm.is_model(cfg.backbone):
         raise ConfigError(f"config backbone={cfg.backbone!r}: not a timm model name")
     source = cfg.backbone_pretrained
-    if source is None:
-        return timm.create_model(cfg.backbone, pretrained=False, num_classes=0)
     if source == "cache":
-        # Offline: timm looks in the local cache and fails rather than downloading.
-        old = os.environ.get("HF_HUB_OFFLINE")
-        os.environ["HF_HUB_OFFLINE"] = "1"
-        try:
-            return timm.create_model(cfg.backbone, pretrained=True, num_classes=0)
-        except Exception as e:  # timm raises several types for a missing cache entry
-            raise BackboneWeightsError(
-                f"config backbone_pretrained=cache: no local copy of {cfg.backbone} weights in the "
-                f"timm/Hugging Face cache ({type(e).__name__}); pass backbone_pretrained=/path/to/weights instead"
-            ) from None
-        finally:
-            if old is None:
-                os.environ.pop("HF_HUB_OFFLINE", None)
-            else:
-                os.environ["HF_HUB_OFFLINE"] = old
-    path = Path(source)
-    if not path.is_file():
-        raise BackboneWeightsError(f"config backbone_pretrained={source!r}: file not found")
-    model = timm.create_model(cfg.backbone, pretrained=False, num_classes=0)
-    state = load_weights_file(path)
-    state = {k: v for k, v in state.items() if not k.startswith(("fc.", "classifier.", "head.fc."))}
-    missing, unexpected = model.load_state_dict(state, strict=False)
-    if missing or unexpected:
-        raise BackboneWeightsError(
-            f"{path}: weights do not fit {cfg.backbone}: missing {sorted(missing)[:5]}, unexpected {sorted(unexpected)[:5]}"
-        )
+        model = _from_cache(cfg)
+    else:
+        if source is not None and not Path(source).is_file():
+            raise BackboneWeightsError(f"config backbone_pretrained={source!r}: file not found")
+        model = timm.create_model(cfg.backbone, pretrained=False, num_classes=0)
+    model = _without_head(model)
+    if source not in (None, "cache"):
+        _load_file(model, Path(source), cfg.backbone)
     return model
+
+
+def _from_cache(cfg: FHTPConfig) -> nn.Module:
+    import timm
+
+    # Offline: timm looks in the local cache and fails rather than downloading.
+    old = os.environ.get("HF_HUB_OFFLINE")
+    os.environ["HF_HUB_OFFLINE"] = "1"
+    try:
+        return timm.create_model(cfg.backbone, pretrained=True, num_classes=0)
+    except Exception as e:  # timm raises several types for a missing cache entry
+        raise BackboneWeightsError(
+            f"config backbone_pretrained=cache: no local copy of {cfg.backbone} weights in the "
+            f"timm/Hugging Face cache ({type(e).__name__}); pass backbone_pretrained=/path/to/weights instead"
+        ) from None
+    finally:
+        if old is None:
+            os.environ.pop("HF_HUB_OFFLINE", None)
+        else:
+            os.environ["HF_HUB_OFFLINE"] = old
+
+
+def _load_file(model: nn.Module, path: Path, name: str) -> None:
+    """Load a weights file into the trimmed backbone; the file's classifier and head keys
+    (modules the backbone no longer has) are ignored, every other key must fit."""
+    state = load_weights_file(path)
+    own = model.state_dict()
+    kept = {n for n, m in model.named_children() if not isinstance(m, nn.Identity)}
+    unexpected = sorted(k for k in state if k not in own and k.split(".")[0] in kept)
+    missing = sorted(k for k in own if k not in state)
+    shapes = sorted(k for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape))
+    if missing or unexpected or shapes:
+        raise BackboneWeightsError(f"{path}: weights do not fit {name}: missing {missing[:5]}, unexpected "
+                                   f"{unexpected[:5]}, other shapes {shapes[:5]}")
+    model.load_state_dict({k: state[k] for k in own}, strict=True)
+
+
+def _without_head(model: nn.Module) -> nn.Module:
+    """Replace the top-level modules that forward_features never uses (e.g. MobileNetV3's
+    conv_head) by Identity: dead parameters would otherwise sit in every checkpoint and
+    leave DistributedDataParallel with gradients it never averages."""
+    was_training = model.training
+    model.eval()
+    model.forward_features(torch.zeros(1, 3, 64, 64)).sum().backward()
+    for name, child in list(model.named_children()):
+        params = list(child.parameters())
+        if params and all(p.grad is None for p in params):
+            setattr(model, name, nn.Identity())
+    model.zero_grad(set_to_none=True)
+    return model.train(was_training)
 
 
 def load_weights_file(path: Path) -> dict[str, torch.Tensor]:
@@ -76,17 +106,35 @@ def load_weights_file(path: Path) -> dict[str, torch.Tensor]:
 
 
 class FrameEncoder(nn.Module):
-    """Normalised frames (N, 3, H, W) -> F_I (N, d_model)."""
+    """Normalised frames (N, 3, H, W) -> F_I (N, d_model).
+
+    encoder_pool=avg: mean over the final map, then a projection when its width differs
+    from d_model. encoder_pool=flatten: 1x1 conv to a few channels (`reduce`), flatten the
+    (c, h, w) map, project to d_model: the vector keeps the layout of the frame.
+    """
 
     def __init__(self, cfg: FHTPConfig):
         super().__init__()
         self.backbone = create_backbone(cfg)
         width = self.backbone.num_features
-        self.proj = nn.Identity() if width == cfg.d_model else nn.Linear(width, cfg.d_model)
+        self.pool = cfg.encoder_pool
+        if self.pool == "flatten":
+            with torch.no_grad():
+                was_training = self.backbone.training
+                fmap = self.backbone.eval().forward_features(torch.zeros(1, 3, cfg.input_height, cfg.input_width))
+                self.backbone.train(was_training)
+            c = cfg.encoder_flatten_channels
+            self.reduce = nn.Sequential(nn.Conv2d(width, c, 1), nn.ReLU())
+            self.proj = nn.Linear(c * fmap.shape[2] * fmap.shape[3], cfg.d_model)
+        else:
+            self.reduce = None
+            self.proj = nn.Identity() if width == cfg.d_model else nn.Linear(width, cfg.d_model)
         self.freeze_bn = cfg.freeze_backbone_bn
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         fmap = self.backbone.forward_features(images)  # (N, C, h, w)
+        if self.reduce is not None:
+            return self.proj(self.reduce(fmap).flatten(1))  # (N, c*h*w) -> (N, D)
         return self.proj(fmap.mean(dim=(2, 3)))
 
     def train(self, mode: bool = True) -> "FrameEncoder":

@@ -15,6 +15,7 @@ PRESET_DIR = Path(__file__).with_name("presets")
 JOINTS_PER_HAND = 21
 HAND_TYPE_FEATURES = ("none", "aux", "probs", "text")
 HAND_TYPE_INPUTS = ("local", "image")
+ENCODER_POOLS = ("avg", "flatten")
 CUES = ("image", "pose", "object")
 TEXT_ENCODERS = ("clip", "minilm", "onehot")
 
@@ -41,6 +42,12 @@ class FHTPConfig:
     # HTT keeps the backbone's BatchNorm statistics frozen; that needs pretrained
     # statistics, so presets trained from scratch turn it off.
     freeze_backbone_bn: bool = True
+    # How the final feature map becomes one vector. avg: global average pooling (HTT).
+    # flatten: a 1x1 convolution to encoder_flatten_channels, then the map is flattened and
+    # projected, keeping where things are in the frame: a backbone trained from scratch
+    # (no ImageNet weights here) learns hand position far faster that way.
+    encoder_pool: str = "avg"
+    encoder_flatten_channels: int = 32
 
     # --- transformers (local: short-term pose/object/hand type; global: action) ---
     d_model: int = 512
@@ -130,6 +137,8 @@ class FHTPConfig:
         need(self.color_order in ("RGB", "BGR"), "color_order", "must be RGB or BGR")
         need(len(self.input_mean) == 3 and len(self.input_std) == 3, "input_mean", "mean and std need 3 values")
         need(all(s > 0 for s in self.input_std), "input_std", "must be positive")
+        need(self.encoder_pool in ENCODER_POOLS, "encoder_pool", f"must be one of {', '.join(ENCODER_POOLS)}")
+        need(self.encoder_flatten_channels >= 1, "encoder_flatten_channels", "must be positive")
         need(self.d_model > 0 and self.d_model % self.num_heads == 0, "d_model", "must be a positive multiple of num_heads")
         need(self.local_layers >= 1 and self.global_layers >= 1, "local_layers", "each transformer needs at least one layer")
         need(0.0 <= self.dropout < 1.0, "dropout", "must be in [0, 1)")

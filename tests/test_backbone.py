@@ -4,6 +4,7 @@ import torch
 
 from support import small_config
 from fhtp.models.backbone import BackboneWeightsError, FrameEncoder, create_backbone
+from fhtp.models.config import ConfigError
 
 
 def test_pretrained_backbone_loads_from_a_local_file(tmp_path):
@@ -41,3 +42,27 @@ def test_the_encoder_projects_to_d_model():
     cfg = small_config()
     out = FrameEncoder(cfg).eval()(torch.zeros(2, 3, cfg.input_height, cfg.input_width))
     assert out.shape == (2, cfg.d_model)
+
+
+def test_every_backbone_parameter_is_used():
+    # Dead parameters (e.g. MobileNetV3's conv_head) would sit in every checkpoint and leave
+    # DistributedDataParallel with gradients it never averages.
+    cfg = small_config()
+    encoder = FrameEncoder(cfg).train()
+    encoder(torch.rand(2, 3, cfg.input_height, cfg.input_width)).sum().backward()
+    unused = [name for name, p in encoder.named_parameters() if p.grad is None]
+    assert unused == []
+
+
+def test_flatten_pooling_keeps_the_layout_of_the_frame():
+    cfg = small_config(encoder_pool="flatten", encoder_flatten_channels=8)
+    torch.manual_seed(0)
+    encoder = FrameEncoder(cfg).eval()
+    assert encoder(torch.zeros(3, 3, cfg.input_height, cfg.input_width)).shape == (3, cfg.d_model)
+    # A mirrored frame has the same channel means at the last map, not the same layout.
+    x = torch.rand(1, 3, cfg.input_height, cfg.input_width)
+    with torch.no_grad():
+        flat = encoder(torch.cat([x, x.flip(-1)]))
+    assert not torch.allclose(flat[0], flat[1], atol=1e-4)
+    with pytest.raises(ConfigError, match="encoder_pool"):
+        small_config(encoder_pool="max")

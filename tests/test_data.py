@@ -227,3 +227,18 @@ def test_data_synth_needs_a_generated_tree(tmp_path):
 def test_the_real_fpha_reader_reads_a_generated_fpha_tree(fpha_tree):
     ds = open_dataset("fpha", fpha_tree, "test", small_cfg(), training=False)
     assert ds.labels.actions == list(FPHA_ARGS["actions"]) and len(ds) >= 1
+
+
+def test_a_hand_at_the_camera_plane_carries_no_pose(fpha_tree, tmp_path):
+    tree = copy_tree(fpha_tree, tmp_path / "tree")
+    seq = "Subject_1/pour_milk/1"
+    skeleton = tree / "Hand_pose_annotation_v1" / seq / "skeleton.txt"
+    lines = skeleton.read_text().splitlines()
+    values = lines[0].split()
+    for j in range(21):  # every joint 5 cm in front of the camera
+        values[1 + 3 * j + 2] = "50.0"
+    skeleton.write_text("\n".join([" ".join(values)] + lines[1:]) + "\n")
+    ds = open_dataset("synth", tree, "train", small_cfg(), training=False)
+    item = next(ds[i] for i in range(len(ds)) if ds[i]["sequence"] == seq and ds[i]["frame_index"][0] == 0)
+    assert not item["joints_valid"][0, 0] and item["joints_valid"][1:, 0][item["valid"][1:]].all()
+    assert (item["joints2d"][0] == 0).all()

@@ -50,6 +50,7 @@ from .hand_type_labels import read_hand_type_labels
 from .sequences import DataError, GapLog, SequenceRecord
 
 DATA_SOURCES = ("fpha", "h2o", "synth")
+MIN_POSE_DEPTH_M = 0.1  # hands with a joint nearer the camera plane are masked (see __getitem__)
 SYNTH_SUMMARY = "synth_summary.json"
 DEFAULT_HAND_TYPES = "hand_types"
 
@@ -164,6 +165,10 @@ class ClipDataset(Dataset):
         p = pos[:n]
         j3[:n] = rec.joints3d_m[p]
         jv[:n] = rec.joints_valid[p]
+        # A hand reaching the camera plane cannot be projected (targets explode as z -> 0):
+        # it carries no pose loss and no pose metric, like an unannotated hand.
+        near = (j3[:, :, 2] < MIN_POSE_DEPTH_M).reshape(K, self.num_hands, 21).any(axis=2)
+        jv &= ~near
         ht[:n] = rec.hand_type[p]
         obj[:n] = rec.object[p]
         fid[:n] = rec.frame_ids[p]

@@ -257,6 +257,13 @@ def quantize_bundle(model: FHTP, folder: Path, manifest: Manifest, calibration: 
     encoder_ms = median_latency_ms({"fp32": sessions32["encoder"], "int8": enc8}, {"image": image})
     log(f"  {int8['encoder'].name:<16} {_mb(int8['encoder']):>8}  static QDQ on {calibration_note}: "
         f"{encoder_ms['fp32']:.1f} -> {encoder_ms['int8']:.1f} ms per frame (2 threads, {time.perf_counter() - t0:.1f} s)")
+    encoder_note = None
+    if encoder_ms["int8"] >= encoder_ms["fp32"]:
+        # Small depthwise/hard-swish backbones (the tiny preset's MobileNetV3) can run slower in INT8 on
+        # x86: say so rather than let --precision int8 look like the fast choice.
+        encoder_note = (f"the INT8 encoder measured slower than FP32 here ({encoder_ms['int8']:.2f} vs "
+                        f"{encoder_ms['fp32']:.2f} ms): run this bundle with --precision fp32")
+        log(f"  note: {encoder_note}")
 
     # Inputs of the transformers, from the FP32 graphs: calibration and validation alike.
     has_type = manifest.has_hand_type
@@ -288,7 +295,7 @@ def quantize_bundle(model: FHTP, folder: Path, manifest: Manifest, calibration: 
         "tool": "onnxruntime.quantization",
         "encoder": {**settings.to_dict(), "calibration": calibration_note, "calibration_frames": int(len(frames)),
                     "latency_ms": {"fp32": encoder_ms["fp32"], "int8": encoder_ms["int8"]},
-                    "excluded_nodes": []},
+                    "excluded_nodes": [], "note": encoder_note},
         "local": choices["local"],
         "global": choices["global"],
         "agreement": figures,

@@ -90,10 +90,12 @@ def read_checkpoint_metadata(path: str | Path) -> dict[str, str]:
         raise CheckpointError(f"{path}: is a folder; pass the .safetensors checkpoint inside it (e.g. {path / 'best.safetensors'})")
     try:
         with open(path, "rb") as f:
-            head = f.read(8)
+            head = f.read(9)
     except OSError as e:
         raise CheckpointError(f"{path}: cannot read ({e.strerror})") from None
-    if head[:1] == b"\x80" or head[:2] == b"PK":
+    # A safetensors file opens with its 8-byte header length and then the JSON header's "{";
+    # only without that may a leading 0x80 / "PK" mean a pickle (a header length can start so).
+    if head[8:9] != b"{" and (head[:1] == b"\x80" or head[:2] == b"PK"):
         raise CheckpointError(f"{path}: is a pickled PyTorch file, not an fhtp safetensors checkpoint; fhtp never unpickles "
                               f"checkpoints (convert official HTT/FHTP checkpoints with fhtp-import)")
     from safetensors import safe_open

@@ -169,13 +169,25 @@ def _int8_path(gops: float, fp32_peak: float, flags: dict[str, bool]) -> str:
     return "AVX2/AVX-512 without VNNI"
 
 
-def measure_peak(threads_list: list[int], flags: dict[str, bool], quick: bool,
-                 log: Callable[[str], None] = print) -> dict:
-    """The limits section: every kernel at every thread count, and per precision and
-    thread count the best GEMM-class kernel (the limit graphs are compared with).
+@dataclass
+class PeakRun:
+    """Raw kernel measurements (paths not yet labelled) and what could not be measured."""
 
-    limits[threads]["fp32"]: best FP32 kernel (FMA limit); ["int8_conv"]: the INT8
-    convolution path that QDQ encoders take; ["int8"]: the best INT8 kernel of all."""
+    results: list[KernelResult]
+    skipped: list[str]
+
+    def best_with(self, other: "PeakRun | None") -> "PeakRun":
+        """Kernel by kernel, the faster of two measurements: other processes only ever
+        lower a throughput, so the best observed is the best estimate of the ceiling."""
+        if other is None:
+            return self
+        theirs = {(r.kernel, r.threads): r for r in other.results}
+        best = [max((r, theirs.get((r.kernel, r.threads), r)), key=lambda x: x.peak_gops) for r in self.results]
+        return PeakRun(best, self.skipped)
+
+
+def run_kernels(threads_list: list[int], quick: bool, log: Callable[[str], None] = print) -> PeakRun:
+    """Every kernel at every thread count (see the module doc)."""
     rng = np.random.default_rng(0)
     size = 768 if quick else 2048
     conv_channels, conv_hw = (128, 28) if quick else (256, 56)
@@ -218,15 +230,20 @@ def measure_peak(threads_list: list[int], flags: dict[str, bool], quick: bool,
         for r in results:
             if r.threads == threads:
                 log(f"  peak {r.kernel:<20} {threads} thr  {r.peak_gops:8.1f} G{'FLOP' if r.precision != 'int8' else 'OP'}/s")
+    return PeakRun(results, skipped)
 
-    # Label the INT8 paths now that the FP32 FMA peak at each thread count is known.
+
+def peak_section(run: PeakRun, flags: dict[str, bool], measurements: int = 1) -> dict:
+    """The limits section: every kernel with its instruction path, and per thread count
+    limits[threads]["fp32"]: the best FP32 kernel (FMA limit); ["int8_conv"]: the INT8
+    convolution path that QDQ encoders take; ["int8"]: the best INT8 kernel of all."""
+    threads_list = sorted({r.threads for r in run.results})
     limits: dict[str, dict] = {}
     labelled = []
     for threads in threads_list:
-        mine = [r for r in results if r.threads == threads]
-        fp32 = [r for r in mine if r.precision == "fp32"]
-        fp32_peak = max((r.peak_gops for r in fp32), default=0.0)
-        for r in mine:
+        mine = [r for r in run.results if r.threads == threads]
+        fp32_peak = max((r.peak_gops for r in mine if r.precision == "fp32"), default=0.0)
+        for r in mine:  # label the INT8 paths now that the FP32 FMA peak is known
             if r.precision == "int8":
                 r = KernelResult(**{**r.__dict__, "path": f"{r.path}; {_int8_path(r.peak_gops, fp32_peak, flags)}"})
             elif r.precision == "fp32" and flags.get("avx512f"):
@@ -242,7 +259,8 @@ def measure_peak(threads_list: list[int], flags: dict[str, bool], quick: bool,
                 best = max(cands, key=lambda r: r.peak_gops)
                 entry[key] = {"gops": round(best.peak_gops, 2), "kernel": best.kernel, "path": best.path}
         limits[str(threads)] = entry
-    return {"kernels": [r.to_dict() for r in labelled], "limits": limits, "skipped": skipped,
-            "method": "fastest of the timed calls of each kernel; 2 ops per multiply-accumulate; "
-                      "INT8 path inferred against 4x the FP32 FMA peak (see fhtp.benchmarks.peak)"}
+    return {"kernels": [r.to_dict() for r in labelled], "limits": limits, "skipped": run.skipped,
+            "measurements": measurements,
+            "method": "fastest of the timed calls of each kernel, best of the measurements; 2 ops per "
+                      "multiply-accumulate; INT8 path inferred against 4x the FP32 FMA peak (see fhtp.benchmarks.peak)"}
 

@@ -24,7 +24,7 @@ from .cost import graph_costs
 from .endtoend import EngineRun, EngineRunError, render_clip, run_engine
 from .graphs import GraphTiming, bench_graphs, ort_settings
 from .machine import describe_machine, usable_cores, wait_for_quiet
-from .peak import measure_peak
+from .peak import peak_section, run_kernels
 from .profile import profile_graphs
 from .report import write_report
 from .timing import TimingPlan
@@ -278,10 +278,9 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
         except CheckpointError as e:
             raise BenchError(f"--checkpoint: {e}") from None
 
-    # -- machine limit
+    # -- machine limit (measured again after the per-graph tables in a full run; the best counts)
     with monitor.section("machine limit", log):
-        limits = measure_peak(options.threads_list, machine["kernel_flags"], options.quick, log=log)
-    skipped += limits["skipped"]
+        peak_run = run_kernels(options.threads_list, options.quick, log=log)
 
     # -- costs
     cost = graph_costs(manifest, model if torch_ok else None)
@@ -293,6 +292,13 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
         timings = bench_graphs(folder, manifest, precisions, options.threads_list,
                                options.micro_batch, plans.graphs, options.spinning, log=log,
                                extra_encoder_batches=(options.engine_micro_batch,))
+    measurements = 1
+    if not options.quick:
+        with monitor.section("machine limit, again", log):
+            peak_run = peak_run.best_with(run_kernels(options.threads_list, options.quick, log=log))
+        measurements = 2
+    limits = peak_section(peak_run, machine["kernel_flags"], measurements)
+    skipped += limits["skipped"]
     quantized = {(g, p): (_graph_is_quantized(folder / graph_file(g, p)) if p != "fp32" else False)
                  for p in precisions for g in ("encoder", "local", "global")}
     graphs = [_graph_entry(t, cost, limits["limits"], quantized) for t in timings]

@@ -14,6 +14,7 @@ from click.testing import CliRunner
 from fhtp.benchmarks.cli import main
 from fhtp.benchmarks.cost import costs_from_manifest
 from fhtp.benchmarks.endtoend import stage_shares
+from fhtp.benchmarks.peak import KernelResult, PeakRun, peak_section
 from fhtp.benchmarks.timing import Latency, TimingPlan, time_calls
 from runtime_support import tiny_bundle
 
@@ -236,3 +237,13 @@ def test_a_clip_that_is_not_a_video_is_refused_before_measuring(tmp_path, bundle
                                        "--clip", str(fake)])
     assert result.exit_code != 0 and "clip.mp4" in result.output and "Traceback" not in result.output
     assert not (tmp_path / "o" / "bench.json").exists()
+
+
+def test_the_limit_keeps_the_faster_of_two_measurements_of_each_kernel():
+    def kernel(name, precision, gops):
+        return KernelResult(name, precision, 2, "n", 1e9, gops, gops, "lib", "path")
+
+    first = PeakRun([kernel("ort_matmul", "fp32", 100.0), kernel("ort_qlinearconv3x3", "int8", 900.0)], [])
+    second = PeakRun([kernel("ort_matmul", "fp32", 150.0), kernel("ort_qlinearconv3x3", "int8", 500.0)], [])
+    limits = peak_section(first.best_with(second), {"avx512f": True, "avx512_vnni": True}, 2)["limits"]["2"]
+    assert limits["fp32"]["gops"] == 150.0 and limits["int8_conv"]["gops"] == 900.0

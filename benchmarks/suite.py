@@ -484,6 +484,12 @@ def _run_entry(r: EngineRun, timings: list[GraphTiming], threads: int) -> dict:
         bound = 1e3 * r.micro_batch / enc.latency.median_ms
         d["encoder_bound_fps"] = round(bound, 2)
         d["bound_share"] = round(r.sampled_fps / bound, 4)
+    # The same bound from the engine's own encoder calls in this run (same window of machine
+    # load, decode thread running beside it): separates pipeline overhead from noise.
+    in_run = (r.summary.get("latency_ms", {}).get("encoder") or {}).get("p50_ms")
+    if in_run:
+        d["in_run_encoder_bound_fps"] = round(1e3 * r.micro_batch / in_run, 2)
+        d["in_run_bound_share"] = round(r.sampled_fps * in_run / (1e3 * r.micro_batch), 4)
     return d
 
 
@@ -588,7 +594,10 @@ def targets(report: dict, T: int) -> list[dict]:
         out.append(_target(f"engine {r['precision'].upper()} sampled-frame throughput vs the encoder-only bound",
                            ">= 90 %", "–" if share is None else
                            f"{100 * share:.0f} % ({r['sampled_fps']:.1f} of {r['encoder_bound_fps']:.1f} fps)",
-                           None if share is None else share >= 0.9, share, _shares_note(r)))
+                           None if share is None else share >= 0.9, share,
+                           _shares_note(r) + (f"; {100 * r['in_run_bound_share']:.0f} % of the bound set by the "
+                                              f"engine's own encoder calls in this run"
+                                              if r.get("in_run_bound_share") else "")))
     gains = "; ".join(f"{k.split(' (')[0].replace('_', ' ')} {v:.1f}x" for k, v in
                       report["baselines"].get("gains", {}).items() if v)
     for row in report["baselines"]["ratios"]:

@@ -92,3 +92,17 @@ def test_a_foreign_safetensors_file_and_a_folder_are_refused(tmp_path):
         load_checkpoint(tmp_path / "plain.safetensors")
     with pytest.raises(CheckpointError, match="is a folder"):
         load_checkpoint(tmp_path)
+
+
+def test_a_checkpoint_whose_header_length_starts_like_a_pickle_still_loads(tmp_path):
+    cfg = small_config()
+    torch.manual_seed(0)
+    model = FHTP(cfg)
+    path = tmp_path / "model.safetensors"
+    for pad in range(0, 2048, 8):  # grow the metadata until the header length's first byte is 0x80
+        save_checkpoint(path, model, Labels.generic(cfg), load_taxonomy(), extra={"note": "x" * pad})
+        if path.read_bytes()[:1] == b"\x80":
+            break
+    else:
+        pytest.fail("no metadata length gave a header length starting with 0x80")
+    assert load_checkpoint(path).extra["note"] == "x" * pad

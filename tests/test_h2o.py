@@ -130,3 +130,19 @@ def test_an_empty_split_names_the_file(bad_tree, labels):
     path.write_text(path.read_text().splitlines()[0] + "\n")
     with pytest.raises(DataError, match=r"action_val.txt: split 'val' is empty"):
         h2o.load_h2o(bad_tree, "val", labels)
+
+
+
+def test_a_generated_hand_behind_the_camera_is_flagged_not_annotated(tmp_path_factory):
+    # This seed moves a hand behind the camera plane; the writer must flag it 0 rather than
+    # write a pose that H2O's loader (rightly) refuses.
+    from fhtp.models.config import preset_config
+    from fhtp.train.data import open_dataset
+    from fhtp.train.synth.actions import ACTIONS
+
+    root = make_tree(tmp_path_factory, "h2o-behind", format="h2o", subjects=2, sequences_per_action=1,
+                     frame_size=(64, 48), duration_scale=0.35, seed=11, actions=tuple(a.name for a in ACTIONS[:9]))
+    cfg = preset_config("tiny", num_hands=2, input_width=64, input_height=36, segment_length=4, clip_length=8,
+                        text_encoder="onehot", text_dim=31)
+    for split in ("train", "val", "test"):
+        assert len(open_dataset("synth", root, split, cfg, training=False)) > 0

@@ -240,6 +240,9 @@ def _write_h2o_sequence(cfg, job, out, rel_scene, renderer, cam, rng, start_act,
         h = int(rng.integers(2))
         a = int(rng.integers(0, max(1, T - 6)))
         valid[a:a + int(rng.integers(2, 7)), h] = False
+    # A hand with a joint behind the camera plane has no camera-space annotation in H2O's
+    # format (its loader refuses one flagged valid): flag it 0.
+    valid &= (cam[..., 2] > 0).all(axis=-1)
     params = [cv2.IMWRITE_PNG_COMPRESSION, 3]
     action_id = job.action + 1
     for f in range(T):

@@ -32,7 +32,7 @@ def create_backbone(cfg: FHTPConfig) -> nn.Module:
         if source is not None and not Path(source).is_file():
             raise BackboneWeightsError(f"config backbone_pretrained={source!r}: file not found")
         model = timm.create_model(cfg.backbone, pretrained=False, num_classes=0)
-    model = _without_head(model)
+    model = _without_head(model, (cfg.input_height, cfg.input_width))
     if source not in (None, "cache"):
         _load_file(model, Path(source), cfg.backbone)
     return model
@@ -73,13 +73,14 @@ def _load_file(model: nn.Module, path: Path, name: str) -> None:
     model.load_state_dict({k: state[k] for k in own}, strict=True)
 
 
-def _without_head(model: nn.Module) -> nn.Module:
+def _without_head(model: nn.Module, input_hw: tuple[int, int]) -> nn.Module:
     """Replace the top-level modules that forward_features never uses (e.g. MobileNetV3's
     conv_head) by Identity: dead parameters would otherwise sit in every checkpoint and
     leave DistributedDataParallel with gradients it never averages."""
     was_training = model.training
     model.eval()
-    model.forward_features(torch.zeros(1, 3, 64, 64)).sum().backward()
+    with torch.enable_grad():  # the model may be built inside a no_grad block
+        model.forward_features(torch.zeros(1, 3, *input_hw)).sum().backward()
     for name, child in list(model.named_children()):
         params = list(child.parameters())
         if params and all(p.grad is None for p in params):

@@ -17,24 +17,11 @@ import sys
 import time
 
 
-def peak_rss_mb() -> float:
-    """Peak RSS of this process image in MiB: VmHWM, which exec resets. ru_maxrss is not
-    used: Linux carries it over from the parent across fork + exec, so a child of a large
-    process (this benchmark, with torch loaded) would report the parent's size."""
-    try:
-        with open("/proc/self/status", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) / 1024.0
-    except (OSError, ValueError, IndexError):
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
 def main(argv: list[str]) -> int:
     args = json.loads(argv[0])
     t_main = time.time()
     from fhtp.runtime import ActionResult, Engine, EngineOptions, FrameResult
+    from fhtp.runtime.stats import peak_rss_mb
 
     t_imported = time.time()
     options = EngineOptions(precision=args["precision"], intra_op_threads=args["threads"],

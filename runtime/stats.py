@@ -63,7 +63,18 @@ def rss_mb() -> float:
 
 
 def peak_rss_mb() -> float:
-    """Peak resident set size of this process in MiB."""
+    """Peak resident set size of this process image in MiB.
+
+    Linux: VmHWM, which exec resets. ru_maxrss is carried over from the parent across
+    fork + exec, so a runtime started by a large process (a benchmark with torch loaded)
+    would report the parent's size. Elsewhere ru_maxrss is all there is."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return peak / 2**20 if os.uname().sysname == "Darwin" else peak / 1024
 

@@ -69,7 +69,7 @@ class TrainConfig:
 TRAIN_PRESETS: dict[str, dict] = {
     "paper-fpha": {},
     "paper-h2o": {},
-    "tiny": {"epochs": 6, "batch_size": 4, "lr": 1e-3, "lr_step_epochs": 5},
+    "tiny": {"epochs": 8, "batch_size": 4, "lr": 1e-3, "lr_step_epochs": 6},
 }
 
 

@@ -6,7 +6,7 @@ VENV ?= .venv
 TORCH_PIN ?= torch==2.14.1 torchvision==0.29.1
 PIP := $(VENV)/bin/python -m pip
 
-.PHONY: test venv clean demo
+.PHONY: test venv clean demo demo-model
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,20 @@ demo:
 	$(PYTHON) -m venv $(DEMO_VENV)
 	$(DEMO_VENV)/bin/python -m pip install -q .
 	$(DEMO_VENV)/bin/fhtp-run --out runs/demo --video runs/demo/demo.mp4
+
+# `make demo-model`: rebuild the shipped demo model and sample clip exactly (about 40 minutes
+# on 2 cores: generation ~17 min, training ~20 min, export under a minute).
+DEMO_DATA ?= runs/demo-data
+DEMO_RUN ?= runs/demo-model
+demo-model: venv
+	$(VENV)/bin/fhtp-synth --format fpha --out $(DEMO_DATA) --subjects 6 --test-subjects 2 \
+		--sequences-per-action 5 --frame-size 480x270 --seed 0 --workers 2 --overwrite
+	rm -rf $(DEMO_RUN)
+	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(DEMO_DATA) --cache-dir $(DEMO_DATA)-cache \
+		--out $(DEMO_RUN) --seed 0 --no-progress
+	$(VENV)/bin/fhtp-export $(DEMO_RUN)/best.safetensors --out runtime/demo/bundle --int8 --force
+	$(VENV)/bin/python -m fhtp.train.synth.video runtime/demo/sample.mp4 \
+		--actions open_juice_bottle,pour_juice_bottle,drink_soda_can --seed 1 --subject 1
 
 clean:
 	rm -rf $(VENV) $(DEMO_VENV) build *.egg-info .pytest_cache

@@ -282,7 +282,9 @@ def generate(cfg: SynthConfig, overwrite: bool = False, progress=None) -> dict:
     results: list[SeqResult] = []
     if cfg.workers > 1:
         # Sequences are the unit of parallelism; each worker draws with one OpenCV thread.
-        with get_context("fork").Pool(cfg.workers, initializer=cv2.setNumThreads, initargs=(1,)) as pool:
+        # Spawned, not forked: a fork of a process that already runs threads (OpenCV's pool,
+        # onnxruntime, torch, a caller's server) can inherit a held lock and hang forever.
+        with get_context("spawn").Pool(cfg.workers, initializer=cv2.setNumThreads, initargs=(1,)) as pool:
             for k, r in enumerate(pool.imap(render_job, args, chunksize=1)):
                 results.append(r)
                 if progress:

@@ -80,7 +80,7 @@ def op_profile(path: Path, feed: dict, threads: int, runs: int, top: int = 8) ->
         so.optimized_model_filepath = os.path.join(tmp, "optimized.onnx")
         session = ort.InferenceSession(str(path), sess_options=so, providers=["CPUExecutionProvider"])
         weights = _conv_weights(Path(so.optimized_model_filepath))
-        for _ in range(runs + 1):  # the first run (arena growth) is left out below
+        for _ in range(runs + 1):  # the first run (allocations, lazy init) is left out below
             session.run(None, feed)
         events = json.loads(Path(session.end_profiling()).read_text(encoding="utf-8"))
     per_op: dict[str, float] = defaultdict(float)
@@ -90,7 +90,7 @@ def op_profile(path: Path, feed: dict, threads: int, runs: int, top: int = 8) ->
     model_runs = sorted((ev["ts"], ev["ts"] + ev.get("dur", 0)) for ev in events
                         if ev.get("cat") == "Session" and ev.get("name") == "model_run")
     first_end = model_runs[0][1] if model_runs else -1
-    calls = max(1, len(model_runs) - 1)
+    calls = runs
     for ev in events:
         if ev.get("cat") != "Node" or not str(ev.get("name", "")).endswith("_kernel_time"):
             continue

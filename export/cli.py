@@ -58,7 +58,10 @@ def main(checkpoint, out, force, int8, calib, preset, random_init, overrides, se
                 raise click.UsageError("--verify takes a bundle and optionally --checkpoint; nothing else")
             from .verify import verify_bundle
 
-            verify_bundle(verify_bundle_dir, verify_checkpoint, log=_log)
+            try:
+                verify_bundle(verify_bundle_dir, verify_checkpoint, log=_log)
+            except OSError as e:
+                raise click.ClickException(f"{e.filename or verify_bundle_dir}: {e.strerror or e}") from None
             click.echo(f"OK: {verify_bundle_dir} verified")
             return
         _export(checkpoint, out, force, int8, calib, preset, random_init, overrides, seed, exporter, no_parity,

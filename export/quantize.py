@@ -285,9 +285,9 @@ def quantize_bundle(model: FHTP, folder: Path, manifest: Manifest, calibration: 
 
     chain8 = GraphChain(enc8, make_session(int8["local"]), make_session(int8["global"]), cfg.segment_length, has_type)
     out8 = chain_outputs(chain8, val_clips)
-    encoder_only = GraphChain(enc8, sessions32["local"], sessions32["global"], cfg.segment_length, has_type)
     figures = agreement(out8, ref32, val_clips)
-    figures["encoder_int8_only"] = agreement(chain_outputs(encoder_only, val_clips, out8["feature"]), ref32, val_clips)
+    # The FP32 transformers on the INT8 encoder's features: what the encoder alone changes.
+    figures["encoder_int8_only"] = agreement(chain_outputs(chain32, val_clips, out8["feature"]), ref32, val_clips)
     mepe32, mepe8 = mepe_mm(ref32["joints3d"], val_clips), mepe_mm(out8["joints3d"], val_clips)
     figures["mepe_fp32_mm"], figures["mepe_int8_mm"] = mepe32, mepe8
     figures["mepe_change_mm"] = None if mepe32 is None else mepe8 - mepe32

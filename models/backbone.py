@@ -1,5 +1,6 @@
-"""The per-frame encoder: a timm backbone, global average pooling, and a projection to
-d_model when the backbone's width differs (ResNet-18's 512 needs none)."""
+"""The per-frame encoder: a timm backbone, then global average pooling and a projection to
+d_model when the backbone's width differs (ResNet-18's 512 needs none), or spatial
+'flatten' pooling (encoder_pool=flatten)."""
 from __future__ import annotations
 
 import os
@@ -61,32 +62,45 @@ def _from_cache(cfg: FHTPConfig) -> nn.Module:
 def _load_file(model: nn.Module, path: Path, name: str) -> None:
     """Load a weights file into the trimmed backbone; the file's classifier and head keys
     (modules the backbone no longer has) are ignored, every other key must fit."""
-    state = load_weights_file(path)
-    own = model.state_dict()
-    kept = {n for n, m in model.named_children() if not isinstance(m, nn.Identity)}
-    unexpected = sorted(k for k in state if k not in own and k.split(".")[0] in kept)
-    missing = sorted(k for k in own if k not in state)
-    shapes = sorted(k for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape))
-    if missing or unexpected or shapes:
-        raise BackboneWeightsError(f"{path}: weights do not fit {name}: missing {missing[:5]}, unexpected "
-                                   f"{unexpected[:5]}, other shapes {shapes[:5]}")
-    model.load_state_dict({k: state[k] for k in own}, strict=True)
+    from .state import load_state_checked
+
+    state = without_removed_modules(load_weights_file(path), model)
+    load_state_checked(model, state, f"{path}: weights do not fit {name}", BackboneWeightsError)
+
+
+def removed_modules(backbone: nn.Module) -> set[str]:
+    """Names of the backbone's top-level modules replaced by Identity (classifier, unused head)."""
+    return {n for n, m in backbone.named_children() if isinstance(m, nn.Identity)}
+
+
+def without_removed_modules(state: dict[str, torch.Tensor], backbone: nn.Module,
+                            prefix: str = "") -> dict[str, torch.Tensor]:
+    """state without the keys of the backbone's removed modules (prefix: the backbone's key
+    prefix in state). Weights files carry a classifier; checkpoints written before the unused
+    head was removed carry it too."""
+    dropped = tuple(f"{prefix}{n}." for n in removed_modules(backbone))
+    return {k: v for k, v in state.items() if not k.startswith(dropped)} if dropped else state
 
 
 def _without_head(model: nn.Module, input_hw: tuple[int, int]) -> nn.Module:
-    """Replace the top-level modules that forward_features never uses (e.g. MobileNetV3's
+    """Replace the top-level modules that forward_features never runs (e.g. MobileNetV3's
     conv_head) by Identity: dead parameters would otherwise sit in every checkpoint and
     leave DistributedDataParallel with gradients it never averages."""
+    ran: set[str] = set()
+    hooks = [child.register_forward_hook(lambda *_, name=name: ran.add(name))
+             for name, child in model.named_children()]
     was_training = model.training
-    model.eval()
-    with torch.enable_grad():  # the model may be built inside a no_grad block
-        model.forward_features(torch.zeros(1, 3, *input_hw)).sum().backward()
+    try:
+        with torch.no_grad():
+            model.eval().forward_features(torch.zeros(1, 3, *input_hw))
+    finally:
+        for h in hooks:
+            h.remove()
+        model.train(was_training)
     for name, child in list(model.named_children()):
-        params = list(child.parameters())
-        if params and all(p.grad is None for p in params):
+        if name not in ran and any(True for _ in child.parameters()):
             setattr(model, name, nn.Identity())
-    model.zero_grad(set_to_none=True)
-    return model.train(was_training)
+    return model
 
 
 def load_weights_file(path: Path) -> dict[str, torch.Tensor]:
@@ -118,8 +132,7 @@ class FrameEncoder(nn.Module):
         super().__init__()
         self.backbone = create_backbone(cfg)
         width = self.backbone.num_features
-        self.pool = cfg.encoder_pool
-        if self.pool == "flatten":
+        if cfg.encoder_pool == "flatten":
             with torch.no_grad():
                 was_training = self.backbone.training
                 fmap = self.backbone.eval().forward_features(torch.zeros(1, 3, cfg.input_height, cfg.input_width))

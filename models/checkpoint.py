@@ -12,8 +12,10 @@ from pathlib import Path
 
 import torch
 
+from .backbone import without_removed_modules
 from .config import ConfigError, FHTPConfig
 from .network import FHTP
+from .state import load_state_checked as check_and_load
 from .taxonomy import Taxonomy, load_taxonomy
 
 CHECKPOINT_FORMAT = "fhtp-checkpoint"
@@ -135,20 +137,9 @@ def load_checkpoint(path: str | Path, map_location: str = "cpu") -> Checkpoint:
     return Checkpoint(model=model, labels=labels, taxonomy=taxonomy, extra=extra)
 
 
-def load_state_checked(model: torch.nn.Module, state: dict[str, torch.Tensor], source: str) -> None:
-    """load_state_dict that names every missing, unexpected and mis-shaped key in one line."""
-    own = model.state_dict()
-    missing = sorted(set(own) - set(state))
-    unexpected = sorted(set(state) - set(own))
-    mismatched = [f"{k} {tuple(state[k].shape)} vs {tuple(own[k].shape)}" for k in sorted(set(own) & set(state))
-                  if tuple(state[k].shape) != tuple(own[k].shape)]
-    if missing or unexpected or mismatched:
-        parts = []
-        if mismatched:
-            parts.append(f"{len(mismatched)} shape mismatch(es), e.g. {'; '.join(mismatched[:3])}")
-        if missing:
-            parts.append(f"{len(missing)} missing key(s), e.g. {', '.join(missing[:3])}")
-        if unexpected:
-            parts.append(f"{len(unexpected)} unexpected key(s), e.g. {', '.join(unexpected[:3])}")
-        raise CheckpointError(f"{source}: weights do not fit the model its config describes: {'; '.join(parts)}")
-    model.load_state_dict(state, strict=True)
+def load_state_checked(model: FHTP, state: dict[str, torch.Tensor], source: str) -> None:
+    """Load state into an FHTP model strictly, naming every mismatch in one CheckpointError.
+    Keys of backbone modules the model no longer has (an unused head, in checkpoints written
+    before it was removed) are dropped first."""
+    state = without_removed_modules(state, model.encoder.backbone, "encoder.backbone.")
+    check_and_load(model, state, f"{source}: weights do not fit the model its config describes", CheckpointError)

@@ -54,15 +54,21 @@ def test_every_backbone_parameter_is_used():
     assert unused == []
 
 
-def test_flatten_pooling_keeps_the_layout_of_the_frame():
-    cfg = small_config(encoder_pool="flatten", encoder_flatten_channels=8)
+@pytest.mark.parametrize("pool, layout_matters", [("avg", False), ("flatten", True)])
+def test_only_flatten_pooling_keeps_the_layout_of_the_frame(pool, layout_matters):
+    cfg = small_config(encoder_pool=pool, encoder_flatten_channels=8)
     torch.manual_seed(0)
     encoder = FrameEncoder(cfg).eval()
     assert encoder(torch.zeros(3, 3, cfg.input_height, cfg.input_width)).shape == (3, cfg.d_model)
-    # A mirrored frame has the same channel means at the last map, not the same layout.
-    x = torch.rand(1, 3, cfg.input_height, cfg.input_width)
+    # The same final feature map with its content moved across the frame.
+    fmap = encoder.backbone.forward_features(torch.rand(1, 3, cfg.input_height, cfg.input_width))
+    moved = torch.cat([fmap, fmap.roll(1, dims=-1)])
+    encoder.backbone.forward_features = lambda images: moved
     with torch.no_grad():
-        flat = encoder(torch.cat([x, x.flip(-1)]))
-    assert not torch.allclose(flat[0], flat[1], atol=1e-4)
+        out = encoder(torch.zeros(2, 3, cfg.input_height, cfg.input_width))
+    assert torch.allclose(out[0], out[1], atol=1e-5) != layout_matters
+
+
+def test_an_unknown_pooling_is_refused():
     with pytest.raises(ConfigError, match="encoder_pool"):
         small_config(encoder_pool="max")

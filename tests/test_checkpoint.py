@@ -73,6 +73,24 @@ def test_weights_that_do_not_fit_the_config_are_named(tmp_path):
         load_checkpoint(bad)
 
 
+def test_a_checkpoint_with_the_backbones_unused_head_still_loads(tmp_path):
+    # Written before the unused head (MobileNetV3's conv_head) was removed from the backbone.
+    from safetensors.torch import load_file, save_file
+
+    from fhtp.models.backbone import removed_modules
+
+    cfg = small_config()
+    model, path = saved(tmp_path, cfg)
+    assert "conv_head" in removed_modules(model.encoder.backbone)
+    state = load_file(str(path))
+    state["encoder.backbone.conv_head.weight"] = torch.zeros(8, 4, 1, 1)
+    old = tmp_path / "old.safetensors"
+    save_file(state, str(old), metadata=read_checkpoint_metadata(path))
+    loaded = load_checkpoint(old).model
+    for key, value in model.state_dict().items():
+        torch.testing.assert_close(loaded.state_dict()[key], value)
+
+
 @pytest.mark.parametrize("content, message", [(None, "not found"), (b"", "not a safetensors"),
                                               (b"hello world, not weights", "not a safetensors")])
 def test_unreadable_checkpoints_give_one_line_errors(tmp_path, content, message):

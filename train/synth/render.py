@@ -146,7 +146,8 @@ class SequenceRenderer:
         self.table_far = float(texture_rng.uniform(0.42, 0.7))
         self.blur_sigma = float(rng.choice([0.0, 0.0, rng.uniform(0.4, 1.1)])) * self.scale
         self.noise_std = float(rng.uniform(1.0, 4.0))
-        # The background is drawn at half resolution (it is out of focus anyway) and upscaled.
+        # The background is drawn at half resolution, at most 640 px wide (it is out of focus
+        # anyway), and upscaled.
         self.bw = max(16, min(self.w // 2, 640))
         self.bh = max(16, int(round(self.h * self.bw / self.w)))
         self.bK = self.K.copy()

@@ -16,8 +16,7 @@ import cv2
 from .actions import ACTIONS
 from .generate import Job, SynthConfig, SynthError, intrinsics_matrix, simulate
 from .render import SequenceRenderer
-
-FPS = 30.0
+from .scene import FPS
 
 
 def write_sample_video(out: str | Path, actions: tuple[str, ...], seed: int = 1, subject: int = 1,
@@ -60,6 +59,8 @@ def main(out, actions, seed, subject, size, duration_scale):
     except ValueError:
         raise click.BadParameter(f"{size!r}: expected WIDTHxHEIGHT, e.g. 480x270", param_hint="--size") from None
     names = tuple(a.strip() for a in actions.split(",") if a.strip())
+    if not names:
+        raise click.BadParameter("no action named (comma-separated names)", param_hint="--actions")
     try:
         n = write_sample_video(out, names, seed=seed, subject=subject, size=(w, h), duration_scale=duration_scale)
     except SynthError as e:

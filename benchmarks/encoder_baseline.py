@@ -2,7 +2,7 @@
 torchvision-style ResNet-18 export, and all three graphs under the ONNX Runtime session
 settings that matter (optimisation level, spinning, threads).
 
-    python -m fhtp.export.encoder_bench [--preset paper-fpha] [--threads 2] [--runs 60] [--out FILE.json]
+    python -m fhtp.benchmarks.encoder_baseline [--preset paper-fpha] [--threads 2] [--runs 60] [--out FILE.json]
 
 All sessions are timed in one process with their runs interleaved (in a fresh random order
 each round), so machine load hits every variant alike; each variant reports median, p95 and min over `runs` after warm-up,
@@ -12,7 +12,6 @@ included), exported with the same exporter: what "plain ResNet-18 in ORT" means.
 from __future__ import annotations
 
 import json
-import platform
 import tempfile
 import time
 from dataclasses import dataclass
@@ -21,7 +20,9 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .sessions import make_session
+from fhtp.export.sessions import make_session
+
+from .machine import describe_machine
 
 
 @dataclass(frozen=True)
@@ -67,9 +68,9 @@ def export_graphs(preset: str, folder: Path, calibration_frames: int) -> tuple[d
     from fhtp.models.config import preset_config
     from fhtp.models.network import FHTP
 
-    from .graphs import export_graph, quiet_exporter
-    from .inputs import generated_frames
-    from .quantize import QuantSettings, quantize_dynamic_matmul, quantize_qdq
+    from fhtp.export.graphs import export_graph, quiet_exporter
+    from fhtp.export.inputs import generated_frames
+    from fhtp.export.quantize import QuantSettings, quantize_dynamic_matmul, quantize_qdq
 
     cfg = preset_config(preset)
     torch.manual_seed(0)
@@ -123,24 +124,6 @@ def measure(paths: dict[str, Path], cfg, runs: int, threads: int) -> list[dict]:
             for v, t in zip(chosen, times)]
 
 
-def machine() -> dict:
-    import os
-
-    import onnxruntime as ort
-
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    load = os.getloadavg() if hasattr(os, "getloadavg") else None
-    return {"cpu": cpu, "cores": os.cpu_count(), "onnxruntime": ort.__version__, "load_average": load,
-            "date": time.strftime("%Y-%m-%d %H:%M")}
-
-
 def markdown(rows: list[dict]) -> str:
     base = next(r for r in rows if r["graph"] == "baseline")
     lines = ["| variant | threads | median ms | p95 ms | min ms | median vs plain ResNet-18 |",
@@ -154,9 +137,9 @@ def markdown(rows: list[dict]) -> str:
 
 @click.command()
 @click.option("--preset", default="paper-fpha", show_default=True)
-@click.option("--threads", type=int, default=2, show_default=True)
-@click.option("--runs", type=int, default=60, show_default=True)
-@click.option("--calibration-frames", type=int, default=32, show_default=True)
+@click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True)
+@click.option("--runs", type=click.IntRange(min=1), default=60, show_default=True)
+@click.option("--calibration-frames", type=click.IntRange(min=1), default=32, show_default=True)
 @click.option("--out", type=click.Path(path_type=Path), default=None, help="Write the figures as JSON here.")
 def main(preset: str, threads: int, runs: int, calibration_frames: int, out: Path | None) -> None:
     """Time the graphs (the encoder against plain ResNet-18) and print a Markdown table."""
@@ -164,11 +147,14 @@ def main(preset: str, threads: int, runs: int, calibration_frames: int, out: Pat
         paths, cfg = export_graphs(preset, Path(tmp), calibration_frames)
         rows = measure(paths, cfg, runs, threads)
     result = {"preset": preset, "input": [cfg.input_width, cfg.input_height], "runs": runs, "batch": 1,
-              "machine": machine(), "rows": rows}
+              "machine": {**describe_machine(), "date": time.strftime("%Y-%m-%d %H:%M")}, "rows": rows}
     click.echo(markdown(rows))
     click.echo(f"machine: {json.dumps(result['machine'])}")
     if out is not None:
-        out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+        try:
+            out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+        except OSError as e:
+            raise click.ClickException(f"{out}: cannot write ({e.strerror or e})") from None
 
 
 if __name__ == "__main__":

@@ -36,11 +36,6 @@ class ThreadSettings:
         so.inter_op_num_threads = 1
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        # No CPU memory arena: the memory-pattern plan still allocates each run's buffers in
-        # one block, and without the arena they are returned. Measured on a paper-fpha bundle
-        # (2 threads): peak RSS of the three sessions about 10 MB lower (FP32 211 -> 198 MB,
-        # INT8 152 -> 145 MB), latency unchanged within noise.
-        so.enable_cpu_mem_arena = False
         flag = "1" if self.spinning else "0"
         so.add_session_config_entry("session.intra_op.allow_spinning", flag)
         so.add_session_config_entry("session.inter_op.allow_spinning", flag)
@@ -49,7 +44,7 @@ class ThreadSettings:
 
     def to_dict(self) -> dict:
         return {"intra_op_threads": self.resolved_threads(), "inter_op_threads": 1, "spinning": self.spinning,
-                "execution_mode": "sequential", "cpu_mem_arena": False}
+                "execution_mode": "sequential"}
 
 
 class GraphRunner:

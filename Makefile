@@ -29,8 +29,9 @@ demo:
 	$(DEMO_VENV)/bin/python -m pip install -q .
 	$(DEMO_VENV)/bin/fhtp-run --out runs/demo --video runs/demo/demo.mp4
 
-# `make demo-model`: rebuild the shipped demo model and sample clip exactly (about 40 minutes
-# on 2 cores: generation ~17 min, training ~20 min, export under a minute).
+# `make demo-model`: rebuild the shipped demo model and sample clip exactly (about an hour on
+# 2 cores: generation ~17 min, training ~40 min (16 epochs, twice the tiny preset's 8),
+# export under a minute).
 DEMO_DATA ?= runs/demo-data
 DEMO_RUN ?= runs/demo-model
 demo-model: venv
@@ -38,7 +39,7 @@ demo-model: venv
 		--sequences-per-action 5 --frame-size 480x270 --seed 0 --workers 2 --overwrite
 	rm -rf $(DEMO_RUN)
 	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(DEMO_DATA) --cache-dir $(DEMO_DATA)-cache \
-		--out $(DEMO_RUN) --seed 0 --no-progress
+		--out $(DEMO_RUN) --seed 0 --epochs 16 --lr-step 12 --no-progress
 	$(VENV)/bin/fhtp-export $(DEMO_RUN)/best.safetensors --out runtime/demo/bundle --int8 --force
 	$(VENV)/bin/python -m fhtp.train.synth.video runtime/demo/sample.mp4 \
 		--actions open_juice_bottle,pour_juice_bottle,drink_soda_can --seed 1 --subject 1

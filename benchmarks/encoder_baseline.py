@@ -61,14 +61,17 @@ def variants(threads: int) -> list[Variant]:
 
 
 def export_graphs(preset: str, folder: Path, calibration_frames: int) -> tuple[dict[str, Path], object]:
-    """The ONNX files the comparison runs (random-init model of `preset`) and the model's config."""
+    """The ONNX files the comparison runs (random-init model of `preset`) and their manifest."""
     import torch
     import torchvision
 
+    from fhtp.models.checkpoint import Labels
     from fhtp.models.config import preset_config
     from fhtp.models.network import FHTP
+    from fhtp.models.taxonomy import load_taxonomy
 
     from fhtp.export.graphs import export_graph, quiet_exporter
+    from fhtp.export.manifest import model_manifest
     from fhtp.export.inputs import generated_frames
     from fhtp.export.quantize import QuantSettings, quantize_dynamic_matmul, quantize_qdq
 
@@ -86,25 +89,24 @@ def export_graphs(preset: str, folder: Path, calibration_frames: int) -> tuple[d
     with quiet_exporter(), torch.no_grad():
         torch.onnx.export(baseline, (torch.randn(1, 3, cfg.input_height, cfg.input_width),), str(paths["baseline"]),
                           input_names=["x"], output_names=["logits"], opset_version=18, dynamo=False)
-    return paths, cfg
+    return paths, model_manifest(model, Labels.generic(cfg), load_taxonomy())
 
 
-def feeds_for(cfg, rng: np.random.Generator) -> dict[str, dict[str, np.ndarray]]:
-    image = {"image": rng.integers(0, 256, (1, cfg.input_height, cfg.input_width, 3), dtype=np.uint8)}
-    fx = float(cfg.input_width)
-    local = {"feature": rng.standard_normal((1, cfg.segment_length, cfg.d_model)).astype(np.float32),
-             "valid": np.ones((1, cfg.segment_length), bool),
-             "intrinsics": np.array([[[fx, 0, cfg.input_width / 2], [0, fx, cfg.input_height / 2], [0, 0, 1]]], np.float32)}
-    global_ = {"token": rng.standard_normal((1, cfg.clip_length, cfg.d_model)).astype(np.float32),
-               "valid": np.ones((1, cfg.clip_length), bool)}
-    return {"baseline": {"x": rng.standard_normal((1, 3, cfg.input_height, cfg.input_width)).astype(np.float32)},
-            "encoder_fp32": image, "encoder_int8": image, "local_fp32": local, "local_int8": local,
-            "global_fp32": global_, "global_int8": global_}
+def feeds_for(manifest) -> dict[str, dict[str, np.ndarray]]:
+    """Batch-1 inputs per variant graph: the contract's for ours, a float NCHW frame for the baseline."""
+    from fhtp.runtime.bundle import GRAPHS
+
+    from .graphs import contract_inputs
+
+    W, H = int(manifest.input["width"]), int(manifest.input["height"])
+    ours = {spec.name: contract_inputs(spec, manifest, 1) for spec in GRAPHS}
+    baseline = np.random.default_rng(0).standard_normal((1, 3, H, W), dtype=np.float32)
+    return {"baseline": {"x": baseline}, **{key: ours[key.split("_")[0]] for key in GRAPH_NAMES if key != "baseline"}}
 
 
-def measure(paths: dict[str, Path], cfg, runs: int, threads: int) -> list[dict]:
+def measure(paths: dict[str, Path], manifest, runs: int, threads: int) -> list[dict]:
     rng = np.random.default_rng(0)
-    feeds = feeds_for(cfg, rng)
+    feeds = feeds_for(manifest)
     chosen = variants(threads)
     sessions = [make_session(paths[v.graph], threads=v.threads, opt_level=v.opt_level, spinning=v.spinning)
                 for v in chosen]
@@ -144,9 +146,9 @@ def markdown(rows: list[dict]) -> str:
 def main(preset: str, threads: int, runs: int, calibration_frames: int, out: Path | None) -> None:
     """Time the graphs (the encoder against plain ResNet-18) and print a Markdown table."""
     with tempfile.TemporaryDirectory() as tmp:
-        paths, cfg = export_graphs(preset, Path(tmp), calibration_frames)
-        rows = measure(paths, cfg, runs, threads)
-    result = {"preset": preset, "input": [cfg.input_width, cfg.input_height], "runs": runs, "batch": 1,
+        paths, manifest = export_graphs(preset, Path(tmp), calibration_frames)
+        rows = measure(paths, manifest, runs, threads)
+    result = {"preset": preset, "input": [manifest.input["width"], manifest.input["height"]], "runs": runs, "batch": 1,
               "machine": {**describe_machine(), "date": time.strftime("%Y-%m-%d %H:%M")}, "rows": rows}
     click.echo(markdown(rows))
     click.echo(f"machine: {json.dumps(result['machine'])}")

@@ -105,8 +105,11 @@ def _export(checkpoint, out, force, int8, calib, preset, random_init, overrides,
         model, labels, taxonomy, extra = ckpt.model, ckpt.labels, ckpt.taxonomy, ckpt.extra
     manifest = export_bundle(model, labels, taxonomy, out, int8=int8, calibration=calib, force=force,
                              check_parity=not no_parity, extra=extra, log=_log, exporter=exporter)
-    int8_slower = bool(manifest.quantization.get("encoder", {}).get("note"))
-    precision = " --precision int8" if int8 and not int8_slower else ""
+    precision = ""
+    if int8:
+        from .quantize import int8_encoder_slower
+
+        precision = "" if int8_encoder_slower(manifest.quantization["encoder"]["latency_ms"]) else " --precision int8"
     click.echo("next:")
     click.echo(f"  fhtp-run VIDEO --model {out}{precision} --video annotated.mp4   # a video file, camera index or stream")
     click.echo(f"  fhtp-bench --model {out} --out bench   # latency, throughput and memory on this machine")

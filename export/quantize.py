@@ -145,6 +145,11 @@ def quantize_dynamic_matmul(src: Path, dst: Path) -> None:
                          per_channel=False)
 
 
+def int8_encoder_slower(latency_ms: dict[str, float]) -> bool:
+    """Whether the INT8 encoder measured no faster than FP32 ({"fp32": ms, "int8": ms})."""
+    return latency_ms["int8"] >= latency_ms["fp32"]
+
+
 def table_readers(path: Path) -> list[str]:
     """Names of the nodes that read the text table (kept in float)."""
     proto = onnx.load_model(str(path))
@@ -258,7 +263,7 @@ def quantize_bundle(model: FHTP, folder: Path, manifest: Manifest, calibration: 
     log(f"  {int8['encoder'].name:<16} {_mb(int8['encoder']):>8}  static QDQ on {calibration_note}: "
         f"{encoder_ms['fp32']:.1f} -> {encoder_ms['int8']:.1f} ms per frame (2 threads, {time.perf_counter() - t0:.1f} s)")
     encoder_note = None
-    if encoder_ms["int8"] >= encoder_ms["fp32"]:
+    if int8_encoder_slower(encoder_ms):
         # Small depthwise/hard-swish backbones (the tiny preset's MobileNetV3) can run slower in INT8 on
         # x86: say so rather than let --precision int8 look like the fast choice.
         encoder_note = (f"the INT8 encoder measured slower than FP32 here ({encoder_ms['int8']:.2f} vs "

@@ -172,3 +172,32 @@ def test_cli_refuses_to_overwrite_a_non_empty_folder(tmp_path):
     r = CliRunner().invoke(synth_main, ["--format", "fpha", "--out", str(tmp_path), "--subjects", "2"])
     assert r.exit_code != 0 and "not empty" in r.output
     assert (tmp_path / "keep.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize("sigma", [1.6, 1.8, 2.2, 2.75, 3.4, 4.4])
+def test_large_frame_defocus_blurs_by_the_requested_sigma(sigma):
+    # At 1080p a sequence's defocus sigma reaches 4.4 px and goes through a stack blur: its
+    # width must be the requested one (a blurred step edge's derivative is the kernel).
+    from fhtp.train.synth.render import defocus
+
+    img = np.zeros((1080, 1920, 3), np.uint8)
+    img[:, 960:] = 200
+    defocus(img, sigma)
+    d = np.diff(img[540, :, 1].astype(np.float64))
+    x = np.arange(d.size) + 0.5
+    mean = (d * x).sum() / d.sum()
+    measured = np.sqrt((d * (x - mean) ** 2).sum() / d.sum())
+    assert measured == pytest.approx(sigma, rel=0.15)
+
+
+def test_small_frame_defocus_is_opencvs_gaussian():
+    # 480x270 frames (sigma <= 1.1 px) keep their bytes: the same Gaussian blur as before.
+    import cv2
+
+    from fhtp.train.synth.render import defocus
+
+    img = np.random.default_rng(0).integers(0, 256, (270, 480, 3), dtype=np.uint8)
+    out = img.copy()
+    defocus(out, 0.9)
+    assert np.array_equal(out, cv2.GaussianBlur(img, (0, 0), 0.9))
+

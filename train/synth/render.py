@@ -582,14 +582,30 @@ class SequenceRenderer:
                 x0, y0, x1, y1 = max(0, x0), max(0, y0), min(self.w, x1), min(self.h, y1)
                 if x1 - x0 > L and y1 - y0 > L:
                     img[y0:y1, x0:x1] = cv2.filter2D(img[y0:y1, x0:x1], -1, k)
-        if self.blur_sigma > 1.5:  # large frames: a stack blur costs the same for any radius
-            k = int(round(self.blur_sigma * 2.5)) | 1
-            img[:] = cv2.stackBlur(img, (k, k))
-        elif self.blur_sigma > 0.05:
-            cv2.GaussianBlur(img, (0, 0), self.blur_sigma, dst=img)
+        defocus(img, self.blur_sigma)
         ox, oy = self.rng_frame.integers(0, 16, 2)
         cv2.add(img, self.noise_pos[oy:oy + self.h, ox:ox + self.w], dst=img)
         cv2.subtract(img, self.noise_neg[oy:oy + self.h, ox:ox + self.w], dst=img)
+
+
+def stack_blur_radius(sigma: float) -> int:
+    """The stack-blur radius whose kernel has standard deviation nearest sigma (pixels).
+
+    OpenCV's stack blur of size 2r + 1 is a triangle of weights r + 1 - |i|, whose standard
+    deviation is sqrt(r (r + 2) / 6) (about r / 2.45, not r / 1.25)."""
+    r = max(1, int(np.floor(np.sqrt(1.0 + 6.0 * sigma * sigma) - 1.0)))
+    return min((r, r + 1), key=lambda q: abs(np.sqrt(q * (q + 2) / 6.0) - sigma))
+
+
+def defocus(img: np.ndarray, sigma: float) -> None:
+    """Blur img in place by a defocus of standard deviation sigma pixels: a Gaussian for small
+    sigma, a stack blur of the same standard deviation for large ones (its cost does not grow
+    with the radius, which matters at 1080p)."""
+    if sigma > 1.5:
+        k = 2 * stack_blur_radius(sigma) + 1
+        img[:] = cv2.stackBlur(img, (k, k))
+    elif sigma > 0.05:
+        cv2.GaussianBlur(img, (0, 0), sigma, dst=img)
 
 
 BOX_SIGNS = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1], [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]], float)

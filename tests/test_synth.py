@@ -201,3 +201,22 @@ def test_small_frame_defocus_is_opencvs_gaussian():
     defocus(out, 0.9)
     assert np.array_equal(out, cv2.GaussianBlur(img, (0, 0), 0.9))
 
+
+def test_every_taxonomy_type_occurs_in_a_default_tree():
+    # What `fhtp-synth --format fpha` writes by default, simulated without rendering: every
+    # hand type the model's head learns must label some frames (after the visibility check).
+    from fhtp.train.synth.generate import final_types, visibility
+
+    cfg = SynthConfig()
+    nat = cfg.native
+    K = intrinsics_matrix(nat, (nat["width"], nat["height"]))
+    missing = set(load_taxonomy().names)
+    for s in range(1, cfg.subjects + 1):
+        for a in range(len(cfg.action_specs)):
+            for i in range(cfg.sequences_per_action):
+                sim, _ = simulate(cfg, Job(s, a, i))
+                missing -= set(final_types(sim, visibility(sim, K, (nat["width"], nat["height"])))["right"])
+            if not missing:
+                return
+    assert not missing, f"hand types with no frames in a default tree: {sorted(missing)}"
+

@@ -1,8 +1,9 @@
 """The generated benchmark's actions: each a script of phases on one object.
 
-Phases: idle -> reach (Open Hand) -> close (the grasp type) -> manipulate (the motion,
-with its hand type) -> open (release) -> retreat. Durations, the grasp type (from a
-weighted choice), the wrist path and the object's placement are drawn per sequence.
+Phases: idle (a resting hand: REST_TYPES) -> reach (Open Hand) -> close (the grasp type)
+-> manipulate (the motion, with its hand type) -> open (release) -> retreat (back to the
+same rest type). Durations, the rest and grasp types (from weighted choices), the wrist
+path and the object's placement are drawn per sequence.
 
 Ambiguity on purpose (the situation the paper's claim is about):
 * same object, different hand type and motion: open vs pour juice_bottle, squeeze vs
@@ -53,11 +54,13 @@ ACTIONS: tuple[ActionSpec, ...] = (
                (("Hand Clench", 1.0),), "squeeze", manipulate_s=(1.6, 2.6)),
     ActionSpec("flatten_card", "card", "top", (("Dynamic Flatten", 1.0),),
                None, "stroke_in_place", holds="none", manipulate_s=(1.6, 2.6)),
-    ActionSpec("pick_up_card", "card", "edge", (("Parallel Extension", 0.6), ("Prismatic Finger", 0.2), ("Lateral Tripod", 0.2)),
+    ActionSpec("pick_up_card", "card", "edge", (("Parallel Extension", 0.45), ("Prismatic Finger", 0.15), ("Lateral Tripod", 0.15),
+                                                ("Extension Type", 0.15), ("Abduction Grip", 0.1)),
                None, "carry", manipulate_s=(1.6, 2.6)),
     ActionSpec("write_with_pen", "pen", "body", (("Tip Pinch", 0.6), ("Pincer", 0.4)),
                (("Writing Tripod", 1.0),), "write", manipulate_s=(2.0, 3.2)),
-    ActionSpec("pick_up_pen", "pen", "body", (("Tip Pinch", 0.4), ("Pincer", 0.3), ("Stick", 0.3)),
+    ActionSpec("pick_up_pen", "pen", "body", (("Tip Pinch", 0.3), ("Pincer", 0.25), ("Stick", 0.2), ("Thumb Tucked", 0.15),
+                                              ("Abduction Grip", 0.1)),
                None, "carry", manipulate_s=(1.6, 2.6)),
     ActionSpec("spray_spray_bottle", "spray_bottle", "body", (("Medium Wrap", 1.0),),
                (("Spray", 1.0),), "spray", manipulate_s=(1.8, 3.0)),
@@ -71,6 +74,9 @@ ACTIONS: tuple[ActionSpec, ...] = (
                None, "poke", holds="none", manipulate_s=(1.6, 2.6)),
 )
 ACTION_BY_NAME = {a.name: a for a in ACTIONS}
+# How a hand that holds nothing rests on the table (before and after the action, and the
+# idle other hand): mostly relaxed, sometimes a loose fist or a fist with the thumb up.
+REST_TYPES: tuple[tuple[str, float], ...] = (("Relaxed Hand", 0.7), ("Fist", 0.15), ("Thumb Up", 0.15))
 
 
 def object_names(actions: tuple[ActionSpec, ...] = ACTIONS) -> list[str]:

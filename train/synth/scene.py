@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .actions import ActionSpec
+from .actions import REST_TYPES, ActionSpec
 from .hand import POSE_DIM, HandShape, clip_pose, forward_kinematics, frame_from_axes, rotation_matrix
 from .objects import ObjectInstance, sample_object
 from .poses import Grip, dynamic_pose, fit_grip, oscillation, spec
@@ -279,7 +279,8 @@ def simulate_sequence(action: ActionSpec, subject: Subject, rng: np.random.Gener
     wrist_grasp = g_point - R_grasp @ grip_g.anchor
     back = (np.array([0, 0, 0.05]) - approach * 0.04) if from_top else (-approach * 0.07 + np.array([0, 0, 0.02]))
 
-    relaxed = clip_pose(spec("Relaxed Hand").pose + subject.style + rng.normal(0, 0.04, POSE_DIM))
+    rest_name = choose(rng, REST_TYPES)  # how the hand rests before and after the action
+    relaxed = clip_pose(spec(rest_name).pose + subject.style + rng.normal(0, 0.04, POSE_DIM))
     open_hand = clip_pose(spec("Open Hand").pose + subject.style + rng.normal(0, 0.04, POSE_DIM))
 
     # --- right hand wrist path
@@ -343,10 +344,10 @@ def simulate_sequence(action: ActionSpec, subject: Subject, rng: np.random.Gener
         pa, pb = P[name]
         s = (f - pa + 0.5) / (pb - pa)
         if name == "idle":
-            pose, lab = relaxed, "Relaxed Hand"
+            pose, lab = relaxed, rest_name
         elif name == "reach":
             w = min_jerk(s / 0.6)
-            pose, lab = relaxed + w * (open_hand - relaxed), "Relaxed Hand" if s < 0.3 else "Open Hand"
+            pose, lab = relaxed + w * (open_hand - relaxed), rest_name if s < 0.3 else "Open Hand"
         elif name == "close":
             w = min_jerk(s)
             pose, lab = open_hand + w * (grip_g.pose - open_hand), "Open Hand" if s < 0.5 else grasp_name
@@ -361,7 +362,7 @@ def simulate_sequence(action: ActionSpec, subject: Subject, rng: np.random.Gener
             pose, lab = last + w * (open_hand - last), manip_name if s < 0.5 else "Open Hand"
         else:
             w = min_jerk(s / 0.5)
-            pose, lab = open_hand + w * (relaxed - open_hand), "Open Hand" if s < 0.25 else "Relaxed Hand"
+            pose, lab = open_hand + w * (relaxed - open_hand), "Open Hand" if s < 0.25 else rest_name
         poses[f] = pose
         labels.append(lab)
     poses = clip_pose(poses + tnoise)
@@ -421,7 +422,8 @@ def simulate_sequence(action: ActionSpec, subject: Subject, rng: np.random.Gener
 
 
 def _left_hand(rng, subject, action, obj: ObjectInstance, o_pos, o_rot, P, n_frames) -> HandTrack:
-    relaxed = clip_pose(spec("Relaxed Hand").pose + subject.style + rng.normal(0, 0.04, POSE_DIM))
+    rest_name = choose(rng, REST_TYPES)
+    relaxed = clip_pose(spec(rest_name).pose + subject.style + rng.normal(0, 0.04, POSE_DIM))
     open_hand = clip_pose(spec("Open Hand").pose + subject.style + rng.normal(0, 0.04, POSE_DIM))
     rot = np.zeros((n_frames, 3, 3))
     wrist = np.zeros((n_frames, 3))
@@ -448,14 +450,14 @@ def _left_hand(rng, subject, action, obj: ObjectInstance, o_pos, o_rot, P, n_fra
         o1 = min(n_frames, o0 + 8)
         for f in range(n_frames):
             if f < r0:
-                rot[f], wrist[f], poses[f], lab = R_rest, p_rest, relaxed, "Relaxed Hand"
+                rot[f], wrist[f], poses[f], lab = R_rest, p_rest, relaxed, rest_name
             elif f < r1:
                 s = (f - r0 + 1) / max(1, r1 - r0)
                 m = min_jerk(s)
                 wrist[f] = p_rest + m * (pre - p_rest) + np.array([0, 0, 0.04]) * np.sin(np.pi * m)
                 rot[f] = slerp(R_rest, R_g, min_jerk(min(1.0, s / 0.85)))
                 poses[f] = relaxed + min_jerk(s / 0.6) * (open_hand - relaxed)
-                lab = "Open Hand" if s > 0.3 else "Relaxed Hand"
+                lab = "Open Hand" if s > 0.3 else rest_name
             elif f < c1:
                 s = min_jerk((f - r1 + 1) / max(1, c1 - r1))
                 wrist[f], rot[f], poses[f] = pre + s * (w_g - pre), R_g, open_hand + s * (grip.pose - open_hand)
@@ -471,7 +473,7 @@ def _left_hand(rng, subject, action, obj: ObjectInstance, o_pos, o_rot, P, n_fra
                 s = min_jerk((f - o1 + 1) / max(1, n_frames - o1))
                 rot[f], wrist[f] = slerp(R_g, R_rest, s), pre + s * (p_rest - pre)
                 poses[f] = open_hand + s * (relaxed - open_hand)
-                lab = "Relaxed Hand" if s > 0.3 else "Open Hand"
+                lab = rest_name if s > 0.3 else "Open Hand"
             labels.append(lab)
     else:
         in_view = rng.random() > 0.5
@@ -480,7 +482,7 @@ def _left_hand(rng, subject, action, obj: ObjectInstance, o_pos, o_rot, P, n_fra
         base = open_hand if flat else relaxed
         for f in range(n_frames):
             rot[f], wrist[f], poses[f] = R_rest, p_rest, base
-            labels.append("Open Hand" if flat else "Relaxed Hand")
+            labels.append("Open Hand" if flat else rest_name)
     wrist = wrist + smooth_noise(rng, n_frames, 3, 6.0, 0.003)
     poses = clip_pose(poses + smooth_noise(rng, n_frames, POSE_DIM, 5.0, 0.02))
     joints_local = forward_kinematics(poses, subject.shape, left=True)

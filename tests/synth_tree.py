@@ -1,6 +1,6 @@
 """One small generated FPHA-format tree per test session, shared by the end-to-end tests
 (training, evaluation, DDP): 3 subjects (1 held out), 2 actions, 5 short sequences each
-(enough for FPHA's every-10th validation sequence), frames at 96x54."""
+(subject 1 trains, 2 validates), frames at 96x54."""
 from __future__ import annotations
 
 from pathlib import Path

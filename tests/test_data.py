@@ -242,3 +242,22 @@ def test_a_hand_at_the_camera_plane_carries_no_pose(fpha_tree, tmp_path):
     item = next(ds[i] for i in range(len(ds)) if ds[i]["sequence"] == seq and ds[i]["frame_index"][0] == 0)
     assert not item["joints_valid"][0, 0] and item["joints_valid"][1:, 0][item["valid"][1:]].all()
     assert (item["joints2d"][0] == 0).all()
+
+
+def test_a_generated_fpha_tree_holds_out_a_validation_subject(tmp_path_factory, fpha_tree):
+    from fhtp.train.data import NoValidationSplit
+
+    root = make_tree(tmp_path_factory, "fpha-3subjects", format="fpha", subjects=3, sequences_per_action=2, seed=0,
+                     actions=("pour_milk",), frame_size=(48, 32), duration_scale=0.12)
+    cfg = small_cfg()
+    subjects = {split: {r.subject for r in open_dataset("synth", root, split, cfg, training=False).records}
+                for split in ("train", "val", "test", "trainval")}
+    assert subjects == {"train": {"Subject_1"}, "val": {"Subject_2"}, "test": {"Subject_3"},
+                        "trainval": {"Subject_1", "Subject_2"}}
+    # Read as a real FPHA tree (which has no val list), the split file alone gives FPHA's rule.
+    assert {r.subject for r in open_dataset("fpha", root, "trainval", cfg, training=False).records} == subjects["trainval"]
+    with pytest.raises(DataError, match="every 10th Training sequence"):
+        open_dataset("fpha", root, "val", cfg, training=False)
+    # Two subjects leave none for validation: a clear message naming the flag.
+    with pytest.raises(NoValidationSplit, match="--subjects 3 or more"):
+        open_dataset("synth", fpha_tree, "val", cfg, training=False)

@@ -169,3 +169,17 @@ def test_a_good_tree_loads_without_warnings(tree):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         fpha.load_fpha(tree, "trainval")
+
+
+def test_val_subjects_hold_whole_subjects_out_of_train():
+    # fhtp-synth's trees name a validation subject: val is subject-disjoint from train.
+    training = [(f"Subject_{s}/a/{i}", 0) for s in (1, 2, 3) for i in range(4)]
+    sections = {"Training": training, "Test": [("Subject_4/a/1", 0)]}
+    val = fpha.select_split(sections, "val", "split", ["Subject_3"])
+    train = fpha.select_split(sections, "train", "split", ["Subject_3"])
+    assert {s.split("/")[0] for s, _ in val} == {"Subject_3"}
+    assert {s.split("/")[0] for s, _ in train} == {"Subject_1", "Subject_2"}
+    assert fpha.select_split(sections, "trainval", "split", ["Subject_3"]) == training
+    # The real dataset's rule (no val list) is unchanged, and an empty val names the reason.
+    with pytest.raises(DataError, match="every 10th Training sequence"):
+        fpha.select_split({"Training": training[:9], "Test": sections["Test"]}, "val", "split")

@@ -59,14 +59,14 @@ def test_a_hand_flagged_not_annotated_is_masked(bad_tree, labels):
     assert not rec.joints3d_m[1, :21].any()
 
 
-def test_splits_follow_subjects_and_scenes(tree, labels):
+def test_generated_splits_are_subject_disjoint(tree, labels):
+    # fhtp-synth holds out whole subjects: test the last, val the one before it, train the rest.
     _, train = h2o.load_h2o(tree, "train", labels)
     _, val = h2o.load_h2o(tree, "val", labels)
     _, test = h2o.load_h2o(tree, "test", labels)
-    scene = lambda r: r.sequence.split("/")[1]  # noqa: E731
     assert {r.subject for r in test} == {"subject4"}
-    assert {r.subject for r in val} == {"subject3"} and {scene(r) for r in val} <= {"k2", "o1", "o2"}
-    assert all(r.subject in ("subject1", "subject2") or scene(r) in ("h1", "h2", "k1") for r in train)
+    assert {r.subject for r in val} == {"subject3"}
+    assert {r.subject for r in train} == {"subject1", "subject2"}
     _, both = h2o.load_h2o(tree, "trainval", labels)
     assert len(both) == len(train) + len(val)
 
@@ -144,5 +144,5 @@ def test_a_generated_hand_behind_the_camera_is_flagged_not_annotated(tmp_path_fa
                      frame_size=(64, 48), duration_scale=0.35, seed=11, actions=tuple(a.name for a in ACTIONS[:9]))
     cfg = preset_config("tiny", num_hands=2, input_width=64, input_height=36, segment_length=4, clip_length=8,
                         text_encoder="onehot", text_dim=31)
-    for split in ("train", "val", "test"):
+    for split in ("train", "trainval", "test"):  # two subjects: no validation subject
         assert len(open_dataset("synth", root, split, cfg, training=False)) > 0

@@ -117,7 +117,7 @@ def test_a_hand_that_leaves_the_view_is_labelled_invisible():
 def test_summary_counts_match_the_written_labels(fpha_tree):
     s = json.loads((fpha_tree / "synth_summary.json").read_text())
     assert s["format"] == "fpha" and s["test_subjects"] == [2]
-    assert s["clips_per_action"]["pour_milk"] == {"train": 2, "test": 2}
+    assert s["clips_per_action"]["pour_milk"] == {"train": 2, "val": 0, "test": 2} and s["val_subjects"] == []
     counted = {}
     for f in (fpha_tree / "hand_types").rglob("hand_type.txt"):
         for line in f.read_text().splitlines():
@@ -126,7 +126,7 @@ def test_summary_counts_match_the_written_labels(fpha_tree):
             counted[name] = counted.get(name, 0) + b - a + 1
     assert {k: v["right"] for k, v in s["frames_per_hand_type"].items() if v["right"]} == counted
     assert sum(counted.values()) == s["frames"]
-    assert "| pour_milk | milk_carton | 2 | 2 |" in (fpha_tree / "synth_summary.md").read_text()
+    assert "| pour_milk | milk_carton | 2 | 0 | 2 |" in (fpha_tree / "synth_summary.md").read_text()
 
 
 def test_frames_are_written_at_the_requested_size(fpha_tree):
@@ -160,6 +160,7 @@ def test_cli_writes_a_tree_and_reports_throughput(tmp_path):
     (["--frame-size", "big"], "expected WIDTHxHEIGHT"),
     (["--subjects", "1"], "need at least 2"),
     (["--actions", "juggle"], "unknown action 'juggle'"),
+    (["--subjects", "3", "--val-subjects", "2"], "--val-subjects 2: must be between 0 and"),
 ])
 def test_cli_rejects_bad_options_with_one_line(tmp_path, args, message):
     r = CliRunner().invoke(synth_main, ["--format", "fpha", "--out", str(tmp_path / "x"), *args])
@@ -220,3 +221,14 @@ def test_every_taxonomy_type_occurs_in_a_default_tree():
                 return
     assert not missing, f"hand types with no frames in a default tree: {sorted(missing)}"
 
+
+@pytest.mark.parametrize("fmt,subjects,test,val", [("fpha", 6, [5, 6], [4]), ("fpha", 3, [3], [2]), ("fpha", 2, [2], []),
+                                                   ("h2o", 4, [4], [3]), ("h2o", 2, [2], [])])
+def test_default_splits_hold_out_a_validation_subject_when_one_can_be_spared(fmt, subjects, test, val):
+    from fhtp.train.synth.generate import split_of
+
+    cfg = SynthConfig(format=fmt, subjects=subjects).validate()
+    splits = {k: split_of(cfg, k) for k in range(1, subjects + 1)}
+    assert [k for k, v in splits.items() if v == "test"] == test
+    assert [k for k, v in splits.items() if v == "val"] == val == cfg.val_subject_ids
+    assert [k for k, v in splits.items() if v == "train"] == list(range(1, subjects + 1 - len(test) - len(val)))

@@ -55,7 +55,7 @@ def test_a_few_training_steps_on_a_generated_fpha_tree_lower_the_loss(tree, tmp_
     before = probe_loss()
     fit(model, prepared.train_set, None, TrainConfig(epochs=6, batch_size=4, lr=1e-3, workers=0), tmp_path,
         labels=prepared.train_set.labels, taxonomy=prepared.taxonomy, progress=False, log=lambda line: None)
-    # On held-out validation clips (2 training subjects only): 0.88 of the start measured.
+    # On the held-out validation subject (one training subject only).
     assert probe_loss() < 0.95 * before
 
 
@@ -117,3 +117,21 @@ def test_fhtp_eval_refuses_a_model_for_another_dataset_shape(tree, tmp_path):
     assert result.exit_code != 0
     lines = result.output.strip().splitlines()
     assert len(lines) == 1 and "two_hands.safetensors" in lines[0] and "num_hands=2 but the data has 1" in lines[0], lines
+
+
+def test_a_two_subject_tree_trains_without_a_validation_split(tmp_path_factory, tmp_path):
+    # `fhtp-synth --subjects 2` leaves no subject for validation: fhtp-train says so in one
+    # line and trains (the last epoch is the best model).
+    from data_fixtures import FPHA_ARGS, make_tree
+
+    root = make_tree(tmp_path_factory, "fpha", **FPHA_ARGS)
+    assert FPHA_ARGS["subjects"] == 2
+    out = tmp_path / "run"
+    args = ["--preset", "tiny", "--data", "synth", "--root", str(root), "--out", str(out), "--epochs", "1",
+            "--batch-size", "4", "--workers", "0", "--threads", "1", "--no-progress"]
+    for s in SMALL_SETS:
+        args += ["--set", s]
+    result = CliRunner().invoke(train_main, args)
+    assert result.exit_code == 0, result.output
+    assert "no validation split" in result.output and "--subjects 3 or more" in result.output
+    assert (out / "best.safetensors").is_file()

@@ -154,6 +154,8 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
                            f"{len(prepared.train_set.sequences)} training sequences ({len(prepared.train_set)} clips per epoch), "
                            f"{len(prepared.val_set) if prepared.val_set is not None else 0} validation windows, "
                            f"{ctx.world_size} process(es) on {ctx.device}", err=True)
+                if prepared.val_note:
+                    click.echo(f"fhtp-train: {prepared.val_note}", err=True)
             result = fit(model, prepared.train_set, prepared.val_set, train_cfg, run_dir,
                          labels=prepared.train_set.labels, taxonomy=prepared.taxonomy, run_info=spec.to_dict(),
                          extra=checkpoint_extra(prepared, spec), ctx=ctx, resume=resume, progress=not no_progress,

@@ -24,7 +24,8 @@ one item per window, no augmentation.
 
 Data sources: fpha and h2o read the real datasets' layouts (fhtp.train.fpha, .h2o);
 synth reads a tree written by fhtp-synth (its synth_summary.json says which layout and
-gives the label names). Hand-type labels: hand_type_labels is a folder in either format
+gives the label names, and which subjects are held out for validation: FPHA's layout has
+no validation list, see fhtp.train.fpha). Hand-type labels: hand_type_labels is a folder in either format
 (fhtp.train.hand_type_labels); None uses `<root>/hand_types` when it exists, otherwise
 every frame's hand type is -1.
 """
@@ -53,6 +54,11 @@ DATA_SOURCES = ("fpha", "h2o", "synth")
 MIN_POSE_DEPTH_M = 0.1  # hands with a joint nearer the camera plane are masked (see __getitem__)
 SYNTH_SUMMARY = "synth_summary.json"
 DEFAULT_HAND_TYPES = "hand_types"
+
+
+class NoValidationSplit(DataError):
+    """The tree has no validation split by design (a generated tree without a validation
+    subject); training goes on without validation, evaluation on "val" is an error."""
 
 
 @dataclass(frozen=True)
@@ -215,13 +221,27 @@ def open_dataset(data: str, root: str | Path, split: str, cfg: FHTPConfig, *, tr
         hand_type_labels = root / DEFAULT_HAND_TYPES
     types = read_hand_type_labels(hand_type_labels, taxonomy) if hand_type_labels is not None else None
     gaps = GapLog()
+    meta = _synth_meta(root) if data == "synth" else None
+    if meta is not None and split == "val" and meta.get("val_subjects") == []:
+        raise NoValidationSplit(no_validation_message(root, meta))
     if info.format == "fpha":
-        _, records = fpha.load_fpha(root, split, types, gaps)
+        # A generated tree names its validation subjects (trees from before it did, and the
+        # real dataset, take FPHA's every-10th rule).
+        held = meta.get("val_subjects") if meta is not None else None
+        val_subjects = [f"Subject_{k}" for k in held] if held is not None else None
+        _, records = fpha.load_fpha(root, split, types, gaps, val_subjects)
     else:
-        meta = _synth_meta(root) if data == "synth" else None
         _, records = h2o.load_h2o(root, split, _h2o_labels(meta), types, gaps)
     return ClipDataset(records, info, cfg, training=training, cache_dir=cache_dir, seed=seed, augment=augment,
                        eval_stride=eval_stride, gaps=gaps)
+
+
+def no_validation_message(root: Path, meta: dict) -> str:
+    """Why a generated tree has no val split, and the fhtp-synth flag that gives it one."""
+    subjects, tests = int(meta["subjects"]), len(meta["test_subjects"])
+    fix = "--val-subjects 1" if subjects - tests >= 2 else f"--subjects {tests + 2} or more"
+    return (f"{root}: no validation split: this fhtp-synth tree has {subjects} subjects, {tests} held out for test and "
+            f"none for validation (regenerate with {fix} for a validation subject)")
 
 
 def collate_clips(items: list[dict]) -> dict:

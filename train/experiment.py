@@ -67,18 +67,26 @@ class Prepared:
     train_set: object
     val_set: object | None
     default_intrinsics: dict
+    val_note: str | None = None  # why there is no validation split (a tree without one), for the log
 
 
 def prepare_data(spec: DataSpec, cfg: FHTPConfig, overrides: list[str], seed: int = 0, with_val: bool = True) -> Prepared:
-    """Fit the config's label spaces to the dataset, then open its train (and val) split."""
-    from .data import describe_dataset
+    """Fit the config's label spaces to the dataset, then open its train (and val) split.
+    A tree without a validation split (fhtp-synth with no subject to spare) trains without
+    one: val_set None and val_note says why."""
+    from .data import NoValidationSplit, describe_dataset
 
     taxonomy = load_taxonomy(cfg.taxonomy)
     info = describe_dataset(spec.data, spec.root, taxonomy)
     fitted = fit_config_to_data(cfg, data_facts(info, taxonomy), user_set_keys(overrides), spec.root)
     train_set = open_split(spec, "train", fitted, taxonomy, training=True, seed=seed)
-    val_set = open_split(spec, "val", fitted, taxonomy, training=False, seed=seed) if with_val else None
-    return Prepared(fitted, taxonomy, train_set, val_set, dict(info.default_intrinsics))
+    val_set, val_note = None, None
+    if with_val:
+        try:
+            val_set = open_split(spec, "val", fitted, taxonomy, training=False, seed=seed)
+        except NoValidationSplit as e:
+            val_note = f"{e}; training without validation (best.safetensors is the last epoch's model)"
+    return Prepared(fitted, taxonomy, train_set, val_set, dict(info.default_intrinsics), val_note)
 
 
 def build_model(cfg: FHTPConfig, taxonomy: Taxonomy, text_cache_dir: str | None = None, seed: int = 0) -> FHTP:

@@ -15,14 +15,18 @@ fhtp.train.sequences. One (right) hand; objects are numbered in order of first
 appearance in action_object_info.txt, as HTT does.
 
 Splits: "train" and "test" are the file's Training and Test lists, except that "val"
-takes every VAL_EVERY-th Training sequence of each action (in file order: the 10th, 20th,
-...) out of "train"; "trainval" is the whole Training list (the paper's protocol trains
-on it). FPHA has no validation list of its own.
+takes some Training sequences out of "train"; "trainval" is the whole Training list (the
+paper's protocol trains on it). FPHA has no validation list of its own, so "val" is either
+the Training sequences of given validation subjects (val_subjects: what fhtp-synth's
+summary names, a subject held out from both train and test) or, without them (the real
+dataset), every VAL_EVERY-th Training sequence of each action (in file order: the 10th,
+20th, ...), which shares subjects with "train".
 """
 from __future__ import annotations
 
 import os
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -146,7 +150,9 @@ def read_split(root: Path, info: ActionInfo) -> dict[str, list[tuple[str, int]]]
     return sections
 
 
-def select_split(sections: dict[str, list[tuple[str, int]]], split: str, path: Path) -> list[tuple[str, int]]:
+def select_split(sections: dict[str, list[tuple[str, int]]], split: str, path: Path,
+                 val_subjects: Sequence[str] | None = None) -> list[tuple[str, int]]:
+    """The (sequence, label) pairs of one split; val_subjects: see the module doc."""
     if split not in SPLITS:
         raise DataError(f"unknown split {split!r} for FPHA; choose one of {', '.join(SPLITS)}")
     training = sections.get("Training", [])
@@ -154,6 +160,9 @@ def select_split(sections: dict[str, list[tuple[str, int]]], split: str, path: P
         chosen = sections.get("Test", [])
     elif split == "trainval":
         chosen = training
+    elif val_subjects is not None:
+        held = set(val_subjects)
+        chosen = [(seq, label) for seq, label in training if (seq.split("/")[0] in held) == (split == "val")]
     else:
         per_action: dict[int, int] = {}
         val, train = [], []
@@ -164,7 +173,12 @@ def select_split(sections: dict[str, list[tuple[str, int]]], split: str, path: P
         chosen = val if split == "val" else train
     if not chosen:
         section = "Test" if split == "test" else "Training"
-        raise DataError(f"{path}: split {split!r} is empty (the {section} section lists no sequences for it)")
+        why = f"the {section} section lists no sequences for it"
+        if split == "val" and val_subjects is None:
+            why = f"val takes every {VAL_EVERY}th Training sequence of an action, and no action has {VAL_EVERY}"
+        elif split == "val":
+            why = f"the Training section lists no sequences of the validation subjects {', '.join(val_subjects) or '(none)'}"
+        raise DataError(f"{path}: split {split!r} is empty ({why})")
     return chosen
 
 
@@ -240,14 +254,15 @@ def list_frames(color_dir: Path) -> list[str]:
 
 
 def load_fpha(root: str | Path, split: str, hand_types: HandTypeLabels | None = None,
-              gaps: GapLog | None = None) -> tuple[ActionInfo, list[SequenceRecord]]:
-    """Read one split of an FPHA-format tree into SequenceRecords (fhtp conventions)."""
+              gaps: GapLog | None = None, val_subjects: Sequence[str] | None = None) -> tuple[ActionInfo, list[SequenceRecord]]:
+    """Read one split of an FPHA-format tree into SequenceRecords (fhtp conventions).
+    val_subjects ("Subject_k" names): the validation subjects; None: FPHA's own rule (module doc)."""
     root = Path(root)
     if not root.is_dir():
         raise DataError(f"{root}: FPHA root folder not found")
     gaps = gaps if gaps is not None else GapLog()
     info = read_action_info(root)
-    chosen = select_split(read_split(root, info), split, root / SPLIT_FILE)
+    chosen = select_split(read_split(root, info), split, root / SPLIT_FILE, val_subjects)
     records = []
     for seq, label in chosen:
         frames = list_frames(root / VIDEO_DIR / seq / "color")

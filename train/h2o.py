@@ -77,11 +77,13 @@ def format_hand_pose(left_valid: bool, left_m: np.ndarray, right_valid: bool, ri
     return " ".join(f"{v:.6f}" for v in vals) + "\n"
 
 
-def read_segments(root: Path, split: str, labels: H2OLabels) -> list[Segment]:
+def read_segments(root: Path, split: str, labels: H2OLabels, allow_empty: bool = False) -> list[Segment]:
+    """The segments of one split; an empty list file is an error unless allow_empty (trainval
+    of a generated tree without a validation subject has an empty val list)."""
     if split not in SPLITS:
         raise DataError(f"unknown split {split!r} for H2O; choose one of {', '.join(SPLITS)}")
     if split == "trainval":
-        return read_segments(root, "train", labels) + read_segments(root, "val", labels)
+        return read_segments(root, "train", labels) + read_segments(root, "val", labels, allow_empty=True)
     path = root / LABEL_DIR / SPLIT_FILES[split]
     if not path.is_file():
         raise DataError(f"{path}: missing (the H2O {split} action labels)")
@@ -116,7 +118,7 @@ def read_segments(root: Path, split: str, labels: H2OLabels) -> list[Segment]:
         if len(parts[1].split("/")) != 3:
             raise DataError(f"{where}: path {parts[1]!r} is not subjectN/<scene>/<seq>")
         out.append(Segment(ident, parts[1], -1 if label is None else label - 1, start, end, last, where))
-    if not out:
+    if not out and not allow_empty:
         raise DataError(f"{path}: split {split!r} is empty (no segment lines after the header)")
     return out
 

@@ -29,7 +29,6 @@ from .scene import FPS, SequenceSim, Subject, simulate_sequence
 
 FORMATS = ("fpha", "h2o")
 H2O_SCENES = ("h1", "h2", "k1", "k2", "o1", "o2")
-H2O_VAL_SCENES = ("k2", "o1", "o2")
 SUMMARY_JSON = "synth_summary.json"
 SUMMARY_MD = "synth_summary.md"
 HAND_TYPES_PLAIN = "hand_types"
@@ -49,6 +48,7 @@ class SynthConfig:
     out: str = "synth"
     subjects: int = 6
     test_subjects: int | None = None  # None: about a third (FPHA) or a quarter (H2O) of the subjects
+    val_subjects: int | None = None  # None: 1 when at least 2 subjects are left for training, else 0
     sequences_per_action: int = 4
     seed: int = 0
     frame_size: tuple[int, int] | None = None  # None: the dataset's native size
@@ -65,6 +65,10 @@ class SynthConfig:
         nt = self.num_test_subjects
         if not 1 <= nt < self.subjects:
             raise SynthError(f"--test-subjects {nt}: must be between 1 and subjects - 1 ({self.subjects - 1})")
+        nv = self.num_val_subjects
+        if not 0 <= nv <= self.subjects - nt - 1:
+            raise SynthError(f"--val-subjects {nv}: must be between 0 and subjects - test subjects - 1 "
+                             f"({self.subjects - nt - 1}): at least one subject must stay for training")
         if self.sequences_per_action < 1:
             raise SynthError("--sequences-per-action must be at least 1")
         if self.frame_size is not None and (self.frame_size[0] < 32 or self.frame_size[1] < 32):
@@ -83,6 +87,18 @@ class SynthConfig:
         if self.test_subjects is not None:
             return self.test_subjects
         return max(1, self.subjects // 3) if self.format == "fpha" else max(1, round(self.subjects / 4))
+
+    @property
+    def num_val_subjects(self) -> int:
+        if self.val_subjects is not None:
+            return self.val_subjects
+        return 1 if self.subjects - self.num_test_subjects >= 2 else 0
+
+    @property
+    def val_subject_ids(self) -> list[int]:
+        """The validation subjects: the ones just before the test subjects."""
+        test_from = self.subjects - self.num_test_subjects + 1
+        return list(range(test_from - self.num_val_subjects, test_from))
 
     @property
     def action_specs(self) -> tuple[ActionSpec, ...]:
@@ -256,11 +272,12 @@ def _write_h2o_sequence(cfg, job, out, rel_scene, renderer, cam, rng, start_act,
     return str(tmp)
 
 
-def split_of(cfg: SynthConfig, subject: int, scene: str | None) -> str:
+def split_of(cfg: SynthConfig, subject: int) -> str:
+    """Subject-disjoint splits: the last subjects are test, the ones before them val, the rest train."""
     test_from = cfg.subjects - cfg.num_test_subjects + 1
     if subject >= test_from:
         return "test"
-    if cfg.format == "h2o" and subject == test_from - 1 and scene in H2O_VAL_SCENES:
+    if subject in cfg.val_subject_ids:
         return "val"
     return "train"
 
@@ -314,8 +331,10 @@ def _finish_fpha(cfg: SynthConfig, work: Path, results: list[SeqResult]) -> None
     for i, a in enumerate(specs):
         lines.append(f"{i + 1} {a.name} {a.object} 0 {SCENARIOS.get(a.object, 'kitchen')}")
     (work / fpha.INFO_FILE).write_text("\n".join(lines) + "\n", encoding="utf-8")
-    train = [r for r in results if split_of(cfg, r.subject, None) == "train"]
-    test = [r for r in results if split_of(cfg, r.subject, None) == "test"]
+    # FPHA's split file has Training and Test lists only: the validation subjects are in
+    # Training, and the summary's val_subjects tells the data layer to hold them out.
+    train = [r for r in results if split_of(cfg, r.subject) in ("train", "val")]
+    test = [r for r in results if split_of(cfg, r.subject) == "test"]
     body = [f"Training {len(train)}"] + [f"{r.rel} {r.action}" for r in train] + [f"Test {len(test)}"] + [f"{r.rel} {r.action}" for r in test]
     (work / fpha.SPLIT_FILE).write_text("\n".join(body) + "\n", encoding="utf-8")
 
@@ -333,7 +352,7 @@ def _finish_h2o(cfg: SynthConfig, work: Path, results: list[SeqResult]) -> None:
         os.replace(tmp, final)
         r.rel = f"{key}/{num}"
         r.column = str(num)
-        split = split_of(cfg, r.subject, r.row)
+        split = split_of(cfg, r.subject)
         a, b = r.segment
         label = [str(r.action + 1)] if split != "test" else []
         rows[split].append(" ".join([str(seg_id), r.rel, *label, str(a), str(b), "0", str(r.num_frames - 1)]))
@@ -361,14 +380,13 @@ def _write_hand_types(cfg: SynthConfig, work: Path, results: list[SeqResult], na
 def _summary(cfg: SynthConfig, results: list[SeqResult], names: list[str]) -> dict:
     specs = cfg.action_specs
     objects = object_names(specs)
-    splits = ("train", "val", "test") if cfg.format == "h2o" else ("train", "test")
+    splits = ("train", "val", "test")
     clips = {a.name: {s: 0 for s in splits} for a in specs}
     frames_action = {a.name: 0 for a in specs}
     hands = ("right",) if cfg.format == "fpha" else ("left", "right")
     per_type = {n: {h: 0 for h in hands} for n in names}
     for r in results:
-        scene = r.row if cfg.format == "h2o" else None
-        clips[specs[r.action].name][split_of(cfg, r.subject, scene)] += 1
+        clips[specs[r.action].name][split_of(cfg, r.subject)] += 1
         frames_action[specs[r.action].name] += r.num_frames
         for h in hands:
             for t in r.types[h]:
@@ -376,11 +394,12 @@ def _summary(cfg: SynthConfig, results: list[SeqResult], names: list[str]) -> di
     test_from = cfg.subjects - cfg.num_test_subjects + 1
     return {
         "generator": "fhtp-synth",
-        "version": 1,
+        "version": 2,
         "format": cfg.format,
         "seed": cfg.seed,
         "subjects": cfg.subjects,
         "test_subjects": list(range(test_from, cfg.subjects + 1)),
+        "val_subjects": cfg.val_subject_ids,
         "sequences_per_action": cfg.sequences_per_action,
         "frame_size": list(cfg.size),
         "native_size": [cfg.native["width"], cfg.native["height"]],
@@ -401,12 +420,19 @@ def _summary(cfg: SynthConfig, results: list[SeqResult], names: list[str]) -> di
 def summary_markdown(s: dict) -> str:
     splits = list(next(iter(s["clips_per_action"].values())).keys())
     hands = list(next(iter(s["frames_per_hand_type"].values())).keys())
+    n_test = len(s["test_subjects"])
+    val_fix = "--val-subjects 1" if s["subjects"] - n_test >= 2 else f"--subjects {n_test + 2}"
     lines = [f"# fhtp-synth: {s['format'].upper()} layout, seed {s['seed']}", "",
-             f"{s['subjects']} subjects (test: {', '.join(map(str, s['test_subjects']))}), "
+             f"{s['subjects']} subjects (test: {', '.join(map(str, s['test_subjects']))}; "
+             f"validation: {', '.join(map(str, s['val_subjects'])) or 'none'}), "
              f"{s['sequences_per_action']} sequences per action and subject, {s['sequences']} sequences, "
              f"{s['frames']} frames at {s['frame_size'][0]}x{s['frame_size'][1]}, {s['fps']:g} fps.", "",
-             *([f"FPHA has no validation list: the loaders' val split takes every {fpha.VAL_EVERY}th Training sequence "
-                "of each action out of train (trainval keeps them all).", ""] if s["format"] == "fpha" else []),
+             *([f"FPHA's layout has no validation list: the split file's Training list holds the validation subjects "
+                f"too; `--data synth` reads val_subjects from synth_summary.json and holds them out as val (trainval "
+                f"keeps them), `--data fpha` applies the real dataset's rule (every {fpha.VAL_EVERY}th Training "
+                "sequence of each action, sharing subjects with train).", ""] if s["format"] == "fpha" else []),
+             *([f"No validation subject: fhtp-train trains without validation (best.safetensors is the last epoch); "
+                f"{val_fix} gives one.", ""] if not s["val_subjects"] else []),
              "| action | object | " + " | ".join(f"{x} clips" for x in splits) + " | frames |",
              "|---|---|" + "---:|" * (len(splits) + 1)]
     for a, o in zip(s["actions"], s["action_objects"]):

@@ -20,7 +20,8 @@ from pathlib import Path
 import click
 import numpy as np
 
-from fhtp.export.sessions import make_session
+from fhtp.runtime.sessions import SessionSettings, ort_session
+from fhtp.runtime.errors import FhtpCommand, FhtpError
 
 from .machine import describe_machine
 
@@ -29,7 +30,7 @@ from .machine import describe_machine
 class Variant:
     graph: str  # a key of GRAPH_NAMES
     opt_level: str = "all"
-    spinning: bool = True
+    spinning: bool = False  # the engine's default (SessionSettings)
     threads: int = 2
 
     @property
@@ -37,8 +38,8 @@ class Variant:
         parts = [GRAPH_NAMES[self.graph]]
         if self.opt_level != "all":
             parts.append(f"opt {self.opt_level}")
-        if not self.spinning:
-            parts.append("spinning off")
+        if self.spinning:
+            parts.append("spinning on")
         return ", ".join(parts)
 
 
@@ -50,10 +51,10 @@ GRAPH_NAMES = {"baseline": "torchvision resnet18 fp32", "encoder_fp32": "fhtp en
 
 def variants(threads: int) -> list[Variant]:
     """The comparison (baseline vs ours at the defaults), then per graph of ours the settings sweep:
-    optimisation level, spinning, and 1 thread."""
+    optimisation level, spinning on (the engine's default is off), and 1 thread."""
     out = [Variant(g, threads=threads) for g in GRAPH_NAMES]
     for graph in list(GRAPH_NAMES)[1:]:
-        out += [Variant(graph, spinning=False, threads=threads), Variant(graph, opt_level="extended", threads=threads),
+        out += [Variant(graph, spinning=True, threads=threads), Variant(graph, opt_level="extended", threads=threads),
                 Variant(graph, opt_level="basic", threads=threads)]
         if threads != 1:
             out.append(Variant(graph, threads=1))
@@ -98,7 +99,7 @@ def feeds_for(manifest) -> dict[str, dict[str, np.ndarray]]:
 
     from .graphs import contract_inputs
 
-    W, H = int(manifest.input["width"]), int(manifest.input["height"])
+    W, H = manifest.input.size
     ours = {spec.name: contract_inputs(spec, manifest, 1) for spec in GRAPHS}
     baseline = np.random.default_rng(0).standard_normal((1, 3, H, W), dtype=np.float32)
     return {"baseline": {"x": baseline}, **{key: ours[key.split("_")[0]] for key in GRAPH_NAMES if key != "baseline"}}
@@ -108,7 +109,8 @@ def measure(paths: dict[str, Path], manifest, runs: int, threads: int) -> list[d
     rng = np.random.default_rng(0)
     feeds = feeds_for(manifest)
     chosen = variants(threads)
-    sessions = [make_session(paths[v.graph], threads=v.threads, opt_level=v.opt_level, spinning=v.spinning)
+    sessions = [ort_session(paths[v.graph], SessionSettings(intra_op_threads=v.threads, opt_level=v.opt_level,
+                                                            spinning=v.spinning))
                 for v in chosen]
     for s, v in zip(sessions, chosen):
         for _ in range(5):
@@ -137,7 +139,7 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-@click.command()
+@click.command("fhtp-encoder-baseline", cls=FhtpCommand)
 @click.option("--preset", default="paper-fpha", show_default=True)
 @click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True)
 @click.option("--runs", type=click.IntRange(min=1), default=60, show_default=True)
@@ -148,7 +150,7 @@ def main(preset: str, threads: int, runs: int, calibration_frames: int, out: Pat
     with tempfile.TemporaryDirectory() as tmp:
         paths, manifest = export_graphs(preset, Path(tmp), calibration_frames)
         rows = measure(paths, manifest, runs, threads)
-    result = {"preset": preset, "input": [manifest.input["width"], manifest.input["height"]], "runs": runs, "batch": 1,
+    result = {"preset": preset, "input": list(manifest.input.size), "runs": runs, "batch": 1,
               "machine": {**describe_machine(), "date": time.strftime("%Y-%m-%d %H:%M")}, "rows": rows}
     click.echo(markdown(rows))
     click.echo(f"machine: {json.dumps(result['machine'])}")
@@ -156,7 +158,7 @@ def main(preset: str, threads: int, runs: int, calibration_frames: int, out: Pat
         try:
             out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
         except OSError as e:
-            raise click.ClickException(f"{out}: cannot write ({e.strerror or e})") from None
+            raise FhtpError(f"{out}: cannot write ({e.strerror or e})") from None
 
 
 if __name__ == "__main__":

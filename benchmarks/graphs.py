@@ -1,6 +1,6 @@
-"""Per-graph latency: each graph of a bundle, each precision, each thread count, through
-the runtime's own GraphRunner (the engine's sessions: same ORT settings, IOBinding into
-preallocated outputs), on contract-shaped random inputs.
+"""Per-graph latency: each graph of a bundle, each engine and precision, each thread count,
+through the runtime's own graph runners (`fhtp.runtime.graphs.open_graph`: the engine's
+session settings, outputs into preallocated buffers), on contract-shaped random inputs.
 
 The encoder is timed at batch 1 and at the engine's micro-batch; the local and global
 graphs run at B = 1 in the engine (one segment, one window), so that is what is timed.
@@ -13,8 +13,9 @@ from typing import Callable
 
 import numpy as np
 
-from fhtp.runtime.bundle import ENCODER, GLOBAL, LOCAL, GraphSpec, Manifest, graph_file
-from fhtp.runtime.graphs import GraphRunner, ThreadSettings
+from fhtp.runtime.bundle import ENCODER, GLOBAL, LOCAL, GraphSpec, Manifest
+from fhtp.runtime.graphs import GraphRunner, open_graph
+from fhtp.runtime.sessions import SessionSettings
 
 from .timing import Latency, TimingPlan, time_calls
 
@@ -28,7 +29,8 @@ class GraphTiming:
     threads: int
     batch: int
     latency: Latency
-    settings: dict  # the ORT session settings used
+    settings: dict  # the session settings used (SessionSettings.to_dict, plus what the engine reported)
+    engine: str = "ort"
 
     @property
     def per_item_ms(self) -> float:
@@ -36,15 +38,15 @@ class GraphTiming:
         return self.latency.median_ms / self.batch
 
     def to_dict(self, with_samples: bool = False) -> dict:
-        return {"graph": self.graph, "precision": self.precision, "threads": self.threads, "batch": self.batch,
-                **self.latency.to_dict(with_samples), "per_item_median_ms": round(self.per_item_ms, 4),
-                "ort": self.settings}
+        return {"graph": self.graph, "engine": self.engine, "precision": self.precision, "threads": self.threads,
+                "batch": self.batch, **self.latency.to_dict(with_samples),
+                "per_item_median_ms": round(self.per_item_ms, 4), "session": self.settings}
 
 
 def contract_inputs(spec: GraphSpec, manifest: Manifest, batch: int, seed: int = 0) -> dict[str, np.ndarray]:
     """Random inputs of the contract's names, dtypes and shapes (batch fixes N or B)."""
     rng = np.random.default_rng(seed)
-    W, H = int(manifest.input["width"]), int(manifest.input["height"])
+    W, H = manifest.input.size
     out = {}
     for t in spec.inputs:
         shape = manifest.resolve_shape(t, N=batch, B=batch)
@@ -61,39 +63,49 @@ def contract_inputs(spec: GraphSpec, manifest: Manifest, batch: int, seed: int =
     return out
 
 
+def graph_runner(folder: Path, manifest: Manifest, graph: str, precision: str, threads: int, batch: int,
+                 spinning: bool = False, engine: str = "ort", cache_dir: str | None = None) -> GraphRunner:
+    """A fresh runner of one graph at batch `batch` under the engine's session settings."""
+    settings = SessionSettings(engine=engine, intra_op_threads=threads, spinning=spinning, cache_dir=cache_dir)
+    return open_graph(SPECS[graph], folder, manifest, settings, precision, {"N": batch, "B": batch})
+
+
 def time_graph(folder: Path, manifest: Manifest, graph: str, precision: str, threads: int, batch: int,
-               plan: TimingPlan, spinning: bool = False) -> GraphTiming:
-    """Median/p95/p99 of one graph through a fresh GraphRunner."""
-    spec = SPECS[graph]
-    settings = ThreadSettings(threads, spinning)
-    runner = GraphRunner(spec, folder / graph_file(graph, precision), manifest, settings, {"N": batch, "B": batch})
-    feed = contract_inputs(spec, manifest, batch)
+               plan: TimingPlan, spinning: bool = False, engine: str = "ort") -> GraphTiming:
+    """Median/p95/p99 of one graph through a fresh graph runner."""
+    runner = graph_runner(folder, manifest, graph, precision, threads, batch, spinning, engine)
+    feed = contract_inputs(SPECS[graph], manifest, batch)
     latency = time_calls(lambda: runner.run(feed), plan)
-    return GraphTiming(graph, precision, threads, batch, latency, ort_settings(settings))
+    return GraphTiming(graph, precision, threads, batch, latency, session_record(runner), engine)
 
 
-def ort_settings(settings: ThreadSettings) -> dict:
-    """The ORT settings a GraphRunner session gets, as printed in the report."""
-    so = settings.session_options()
-    return {**settings.to_dict(), "graph_optimization_level": str(so.graph_optimization_level).split(".")[-1],
-            "execution_mode": str(so.execution_mode).split(".")[-1], "provider": "CPUExecutionProvider",
-            "io_binding": True}
+def session_record(runner: GraphRunner) -> dict:
+    """The settings a runner's session got and what its engine reported, as printed in the report."""
+    d = {**runner.settings.to_dict(), **runner.facts()}
+    if runner.engine == "ort":
+        d.update({"provider": "CPUExecutionProvider", "io_binding": True})
+    return d
 
 
 def bench_graphs(folder: Path, manifest: Manifest, precisions: list[str], threads_list: list[int], micro_batch: int,
                  plan: TimingPlan, spinning: bool = False, log: Callable[[str], None] = print,
-                 extra_encoder_batches: tuple[int, ...] = ()) -> list[GraphTiming]:
-    """Every graph x precision x thread count at batch 1; the encoder also at the
-    micro-batch (and any extra batch sizes, e.g. the engine's)."""
+                 extra_encoder_batches: tuple[int, ...] = (),
+                 engine_precisions: dict[str, list[str]] | None = None) -> list[GraphTiming]:
+    """Every engine x precision x thread count x graph at batch 1; the encoder also at the
+    micro-batch (and any extra batch sizes, e.g. the engine's). engine_precisions: the
+    precisions per engine (default: ORT at `precisions`)."""
     encoder_batches = sorted({1, micro_batch, *extra_encoder_batches})
     out = []
-    for precision in precisions:
-        for threads in threads_list:
-            for graph in SPECS:
-                for batch in (encoder_batches if graph == "encoder" else [1]):
-                    # Slow configurations (big batches) keep their run count, not their time.
-                    t = time_graph(folder, manifest, graph, precision, threads, batch, plan.scaled(batch), spinning)
-                    log(f"  {graph:<8} {precision} {threads} thr  batch {batch}: median {t.latency.median_ms:8.2f} ms  "
-                        f"p95 {t.latency.p95_ms:8.2f}  p99 {t.latency.p99_ms:8.2f}  (n={t.latency.n})")
-                    out.append(t)
+    for engine, chosen in (engine_precisions or {"ort": precisions}).items():
+        for precision in chosen:
+            for threads in threads_list:
+                for graph in SPECS:
+                    for batch in (encoder_batches if graph == "encoder" else [1]):
+                        # Slow configurations (big batches) keep their run count, not their time.
+                        t = time_graph(folder, manifest, graph, precision, threads, batch, plan.scaled(batch), spinning,
+                                       engine)
+                        log(f"  {engine:<8} {graph:<8} {precision} {threads} thr  batch {batch}: median "
+                            f"{t.latency.median_ms:8.2f} ms  p95 {t.latency.p95_ms:8.2f}  p99 {t.latency.p99_ms:8.2f}  "
+                            f"(n={t.latency.n})")
+                        out.append(t)
     return out

@@ -19,10 +19,11 @@ from pathlib import Path
 from typing import Callable
 
 from fhtp.runtime.bundle import BundleError, Manifest, graph_file, load_manifest
+from fhtp.runtime.errors import FhtpError
 
 from .cost import graph_costs
 from .endtoend import EngineRun, EngineRunError, render_clip, run_engine
-from .graphs import GraphTiming, bench_graphs, ort_settings
+from .graphs import GraphTiming, bench_graphs
 from .machine import describe_machine, usable_cores, wait_for_quiet
 from .peak import peak_section, run_kernels
 from .profile import profile_graphs
@@ -35,7 +36,7 @@ INT8_OPS = frozenset({"QLinearConv", "QLinearMatMul", "MatMulInteger", "ConvInte
                       "QuantizeLinear", "MatMulIntegerToFloat", "QGemm"})
 
 
-class BenchError(RuntimeError):
+class BenchError(FhtpError, RuntimeError):
     """Bad input to the benchmark (bundle, preset, options); the message is one line."""
 
 
@@ -260,9 +261,10 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
     if not torch_ok:
         skipped.append("PyTorch baselines, scaling and FLOP counting (when the manifest has no costs): torch is not installed")
 
-    from fhtp.runtime.graphs import ThreadSettings
+    from fhtp.runtime.sessions import SessionSettings
 
-    ort = ort_settings(ThreadSettings(T, options.spinning))
+    ort = {**SessionSettings(intra_op_threads=T, spinning=options.spinning).to_dict(),
+           "provider": "CPUExecutionProvider", "io_binding": True}
     log(f"fhtp-bench: {bundle.description}, precisions {', '.join(precisions)}, threads {options.threads_list} "
         f"(main {T}), {'quick' if options.quick else 'full'} run")
     log(f"ORT settings: {ort}")
@@ -357,9 +359,9 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
                      "timing": {k: v.__dict__ for k, v in plans.__dict__.items() if isinstance(v, TimingPlan)}},
         "bundle": {"path": str(options.model) if options.model else None, "preset": options.preset,
                    "description": bundle.description, "export_s": _finite(bundle.export_s),
-                   "input": f"{manifest.input['width']}x{manifest.input['height']}",
-                   "k": manifest.stream["segment_length"], "K": manifest.stream["clip_length"],
-                   "spacing": manifest.stream["spacing"], "precisions": manifest.precisions,
+                   "input": f"{manifest.input.width}x{manifest.input.height}",
+                   "k": manifest.stream.segment_length, "K": manifest.stream.clip_length,
+                   "spacing": manifest.stream.spacing, "precisions": manifest.precisions,
                    "graph_mb": {p: round(sum((folder / graph_file(g, p)).stat().st_size for g in
                                              ("encoder", "local", "global")) / 2**20, 2) for p in manifest.precisions},
                    "quantized_graphs": {f"{g}_{p}": q for (g, p), q in quantized.items() if p != "fp32"}},
@@ -430,7 +432,7 @@ def _clip(given: Path | None, manifest: Manifest, seconds: float, tmp: Path) -> 
     input size (so decode, crop and resize are part of every run)."""
     if given is not None:
         return probe_clip(given), given
-    W, H = int(manifest.input["width"]), int(manifest.input["height"])
+    W, H = manifest.input.size
     path = render_clip(tmp / "clip.mp4", 2 * W, 2 * H, LIVE_FPS, seconds)
     return ({"path": None, "width": 2 * W, "height": 2 * H, "fps": LIVE_FPS, "seconds": seconds,
              "note": "generated (fhtp.benchmarks.endtoend.render_clip), mp4v, 2x the input size: decode, "
@@ -504,7 +506,7 @@ def _graphs_update_ms(timings: list[GraphTiming], precision: str, threads: int, 
 
 def _baselines(reference, timings, file_runs: list[EngineRun], manifest: Manifest, T: int, micro_batch: int,
                weights: str) -> dict:
-    k = int(manifest.stream["segment_length"])
+    k = manifest.stream.segment_length
     rows = []
     whole = reference.whole_window.median_ms if reference else None
     if reference:
@@ -523,7 +525,7 @@ def _baselines(reference, timings, file_runs: list[EngineRun], manifest: Manifes
         row["update_ms"] = round(row["update_ms"], 3)
         if whole:
             row["speedup_vs_whole_window"] = round(whole / row["update_ms"], 2)
-    out = {"threads": T, "k": k, "K": int(manifest.stream["clip_length"]), "ratios": rows}
+    out = {"threads": T, "k": k, "K": manifest.stream.clip_length, "ratios": rows}
     if reference:
         out["pytorch"] = {**reference.to_dict(), "weights": weights}
         fp32 = _graphs_update_ms(timings, "fp32", T, k, micro_batch)
@@ -543,7 +545,7 @@ def _baselines(reference, timings, file_runs: list[EngineRun], manifest: Manifes
 def _scaling_entry(p, timings, manifest: Manifest, T: int) -> dict:
     d = p.to_dict()
     if p.axis == "clip_length":
-        k = int(manifest.stream["segment_length"])
+        k = manifest.stream.segment_length
         enc = _timing(timings, "encoder", "fp32", T)
         loc = _timing(timings, "local", "fp32", T)
         if enc and loc:

@@ -3,12 +3,11 @@
 Everything is written into a temporary sibling folder and renamed into place at the
 end, so a failed or interrupted export never leaves a folder that looks like a bundle.
 Order: export and check each graph -> count costs -> parity (PyTorch vs ORT) -> INT8
-(optional) -> the manifest as metadata_props in every graph -> hashes and manifest.json
--> re-read and verify -> rename.
+(optional) -> OpenVINO bf16/INT8 agreement (when OpenVINO is installed) -> the manifest as
+metadata_props in every graph -> hashes and manifest.json -> re-read and verify -> rename.
 """
 from __future__ import annotations
 
-import json
 import shutil
 import tempfile
 import time
@@ -22,6 +21,7 @@ from fhtp.models.network import FHTP
 from fhtp.models.taxonomy import Taxonomy
 from fhtp.runtime.bundle import (GRAPHS, MANIFEST_NAME, METADATA_KEY, Manifest, graph_file, load_manifest,
                                  write_manifest)
+from fhtp.runtime.sessions import ort_session
 
 from .cost import graph_costs
 from .errors import ExportError
@@ -29,7 +29,6 @@ from .graphs import DEFAULT_EXPORTER, check_contract, export_graph
 from .inputs import parity_clips
 from .manifest import model_manifest
 from .parity import GraphChain, Tolerance, measure_parity, parity_failures
-from .sessions import make_session
 
 # Ops that have no place in an inference graph: losses, and ops that only train.
 TRAINING_ONLY_OPS = frozenset({"Dropout", "SoftmaxCrossEntropyLoss", "NegativeLogLikelihoodLoss", "Gradient",
@@ -102,13 +101,15 @@ def _export_bundle(model: FHTP, labels: Labels, taxonomy: Taxonomy, out_dir: Pat
             manifest.parity = {"measured": False, "reason": "export_bundle(check_parity=False)"}
             log("  parity           not measured (check_parity=False)")
 
+        reference = None
         if int8:
             from .quantize import quantize_bundle
 
-            quantize_bundle(model, work, manifest, calibration_source, log=log)
+            reference = quantize_bundle(model, work, manifest, calibration_source, log=log)
             for spec in GRAPHS:
                 path = work / graph_file(spec.name, "int8")
                 check_graph(onnx.load_model(str(path)), path, manifest)
+        manifest.engines = {"openvino": engine_agreement(work, manifest, cfg, reference, log)}
 
         embed_manifest(work, manifest)
         write_manifest(work, manifest)
@@ -120,6 +121,19 @@ def _export_bundle(model: FHTP, labels: Labels, taxonomy: Taxonomy, out_dir: Pat
     sizes = ", ".join(f"{name} {_mb(out_dir / name).strip()}" for name in manifest.files)
     log(f"bundle written in {time.perf_counter() - start:.1f} s: {out_dir} ({sizes})")
     return manifest
+
+
+def engine_agreement(folder: Path, manifest: Manifest, cfg, reference, log: Callable[[str], None]) -> dict:
+    """manifest.engines["openvino"]: OpenVINO bf16 (and INT8) against the FP32 ORT chain on the
+    validation clips (the INT8 step's reference when there was one; measured here otherwise)."""
+    from fhtp.runtime.sessions import openvino_missing
+
+    from .agreement import openvino_agreement
+    from .quantize import fp32_chain, validation_reference
+
+    if reference is None and openvino_missing() is None:
+        reference = validation_reference(fp32_chain(folder, cfg, manifest), cfg, manifest)
+    return openvino_agreement(folder, manifest, reference, log)
 
 
 def check_graph(proto: onnx.ModelProto, path: Path, manifest: Manifest) -> None:
@@ -145,7 +159,7 @@ def _spec_of(file_name: str):
 
 def run_parity(model: FHTP, folder: Path, manifest: Manifest, seed: int, precision: str = "fp32") -> dict:
     """Parity figures of the graphs in `folder` against `model`, on fresh clips."""
-    chain = GraphChain(*(make_session(folder / graph_file(g.name, precision)) for g in GRAPHS),
+    chain = GraphChain(*(ort_session(folder / graph_file(g.name, precision)) for g in GRAPHS),
                        segment_length=model.cfg.segment_length, has_hand_type=manifest.has_hand_type)
     clips = parity_clips(model.cfg, manifest.default_intrinsics, seed)
     return measure_parity(model, chain, clips, Tolerance())
@@ -173,15 +187,6 @@ def embed_manifest(folder: Path, manifest: Manifest) -> None:
             props[METADATA_KEY] = text
             onnx.helper.set_model_props(proto, props)
             onnx.save_model(proto, str(path))
-
-
-def graph_metadata(path: Path) -> dict:
-    """The manifest facts stored in a graph's metadata_props (parsed JSON)."""
-    proto = onnx.load_model(str(path), load_external_data=False)
-    for prop in proto.metadata_props:
-        if prop.key == METADATA_KEY:
-            return json.loads(prop.value)
-    raise ExportError(f"{path}: graph has no {METADATA_KEY} metadata")
 
 
 def check_destination(out_dir: Path, force: bool) -> None:

@@ -7,13 +7,12 @@ from __future__ import annotations
 
 import datetime as _dt
 import platform
-from dataclasses import asdict
 from importlib import metadata as _metadata
 
 from fhtp.models.checkpoint import Labels
 from fhtp.models.network import FHTP
 from fhtp.models.taxonomy import Taxonomy
-from fhtp.runtime.bundle import TEXT_TABLE_INITIALIZER, Manifest
+from fhtp.runtime.bundle import TEXT_TABLE_INITIALIZER, HandsSpec, InputSpec, LabelSpec, Manifest, StreamSpec
 from fhtp.runtime.skeleton import BONES, JOINT_NAMES, JOINTS_PER_HAND, hand_names
 
 from .errors import ExportError
@@ -63,7 +62,7 @@ def package_versions() -> dict:
 
 def model_manifest(model: FHTP, labels: Labels, taxonomy: Taxonomy, extra: dict | None = None) -> Manifest:
     """The manifest of `model` before export: config, labels, taxonomy, input, stream, hands,
-    default intrinsics, text table, dims, versions and creation time."""
+    default intrinsics, text table, graph widths, versions and creation time."""
     cfg = model.cfg
     try:
         labels.check(cfg)
@@ -79,20 +78,16 @@ def model_manifest(model: FHTP, labels: Labels, taxonomy: Taxonomy, extra: dict 
                       "initializer": None}
     return Manifest(
         config=cfg.to_dict(),
-        labels=asdict(labels),
+        labels=LabelSpec(tuple(labels.actions), tuple(labels.objects), tuple(labels.hand_types)),
         taxonomy=taxonomy.to_dict(),
-        input={"width": cfg.input_width, "height": cfg.input_height, "color_order": cfg.color_order,
-               "layout": "NHWC", "dtype": "uint8", "mean": list(cfg.input_mean), "std": list(cfg.input_std),
-               "normalisation": "in graph: (pixel / 255 - mean) / std"},
-        stream={"spacing": cfg.spacing, "segment_length": cfg.segment_length, "clip_length": cfg.clip_length},
-        hands={"num_hands": cfg.num_hands, "hand_names": list(hand_names(cfg.num_hands)), "typed_hands": list(typed),
-               "joints_per_hand": JOINTS_PER_HAND, "joint_names": list(JOINT_NAMES),
-               "bones": [list(b) for b in BONES]},
+        input=InputSpec(cfg.input_width, cfg.input_height, cfg.color_order, "NHWC", "uint8", tuple(cfg.input_mean),
+                        tuple(cfg.input_std), "in graph: (pixel / 255 - mean) / std"),
+        stream=StreamSpec(cfg.spacing, cfg.segment_length, cfg.clip_length),
+        hands=HandsSpec(cfg.num_hands, hand_names(cfg.num_hands), typed, JOINTS_PER_HAND, JOINT_NAMES, BONES),
         default_intrinsics=default_intrinsics(extra),
         text_table=text_table,
-        dims={"C": cfg.d_model, "D": cfg.d_model, "J": cfg.num_joints, "Hn": cfg.num_typed_hands,
-              "T": cfg.num_hand_types, "O": cfg.num_objects, "A": cfg.num_actions, "k": cfg.segment_length,
-              "K": cfg.clip_length, "H": cfg.input_height, "W": cfg.input_width},
+        feature_width=cfg.d_model,  # the encoder projects F_I to d_model, and the local graph's tokens are d_model wide
+        token_width=cfg.d_model,
         versions=package_versions(),
         created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     )

@@ -17,7 +17,7 @@ import onnx
 from fhtp.runtime.bundle import GRAPHS, TEXT_TABLE_INITIALIZER, BundleError, Manifest, graph_file, load_manifest
 
 from .errors import ExportError
-from .exporter import check_graph, graph_metadata, parity_summary, run_parity
+from .exporter import check_graph, parity_summary, run_parity
 from .parity import parity_failures
 
 VERIFY_SEED = 777  # other inputs than export's parity run
@@ -31,19 +31,49 @@ def verify_bundle(bundle: str | Path, checkpoint: str | Path | None = None,
         manifest = load_manifest(bundle, verify=True)
     except BundleError as e:
         raise ExportError(str(e)) from None
-    log(f"fhtp-export --verify {bundle}: manifest and {len(manifest.files)} file hashes match")
-    expected = manifest.to_dict()
-    expected.pop("files")
+    # load_manifest has checked every field, every hash and each graph's embedded copy of the manifest.
+    log(f"fhtp-export --verify {bundle}: manifest, its copies inside the graphs and {len(manifest.files)} file "
+        f"hashes match")
     for precision in manifest.precisions:
         for spec in GRAPHS:
             path = bundle / graph_file(spec.name, precision)
-            if graph_metadata(path) != expected:
-                raise ExportError(f"{path}: the manifest facts inside the graph differ from {bundle / 'manifest.json'}")
             check_graph(onnx.load_model(str(path)), path, manifest)
     log(f"  graphs ({', '.join(manifest.precisions)}): contract, onnx.checker and embedded manifest agree")
+    verify_engine_agreement(bundle, manifest, log)
     if checkpoint is not None:
         _verify_against_checkpoint(bundle, manifest, Path(checkpoint), log)
     return manifest
+
+
+def verify_engine_agreement(bundle: Path, manifest: Manifest, log) -> None:
+    """Re-measure the OpenVINO agreement the manifest records (same clips, same bounds) and
+    refuse a precision recorded as within its bound that now misses it."""
+    from fhtp.runtime.sessions import openvino_missing
+
+    section = (manifest.engines or {}).get("openvino") or {}
+    recorded = {p: r for p, r in (section.get("agreement") or {}).items() if "error" not in r}
+    if not recorded:
+        log(f"  openvino agreement: not recorded ({section.get('skipped', 'no figures')})")
+        return
+    missing = openvino_missing()
+    if missing:
+        log(f"  openvino agreement: recorded, not re-checked ({missing} here)")
+        return
+    from fhtp.models.config import FHTPConfig
+
+    from .agreement import measure, summary
+    from .quantize import fp32_chain, validation_reference
+
+    cfg = FHTPConfig.from_dict(manifest.config)
+    reference = validation_reference(fp32_chain(bundle, cfg, manifest), cfg, manifest)
+    for precision, before in recorded.items():
+        now = measure(bundle, manifest, precision, reference)
+        if "error" in now:
+            raise ExportError(f"{bundle}: OpenVINO {precision} no longer runs: {now['error']}")
+        log(f"  openvino {precision}: {summary(now)} (recorded: {summary(before)})")
+        if before.get("passed") and not now["passed"]:
+            raise ExportError(f"{bundle}: OpenVINO {precision} agreement now misses its bound "
+                              f"({'; '.join(now['misses'])}); the manifest records it within")
 
 
 def _verify_against_checkpoint(bundle: Path, manifest: Manifest, checkpoint: Path, log) -> None:
@@ -65,7 +95,7 @@ def _verify_against_checkpoint(bundle: Path, manifest: Manifest, checkpoint: Pat
             raise ExportError(f"{checkpoint}: its hand-type text table differs from the one in {bundle / 'local.onnx'}")
     t = time.perf_counter()
     parity = run_parity(model, bundle, manifest, seed=VERIFY_SEED)
-    log(f"  parity against {checkpoint.name}: {parity_summary(parity)} ({time.perf_counter() - t:.1f} s)")
+    log(f"  parity against {checkpoint.name}: {paritysummary(parity)} ({time.perf_counter() - t:.1f} s)")
     failures = parity_failures(parity)
     if failures:
         raise ExportError(f"{bundle}: graphs no longer match {checkpoint}: {'; '.join(failures[:4])}")

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 
 def clip_frame(i: int, width: int, height: int) -> np.ndarray:
@@ -49,6 +50,17 @@ def write_images(folder: str | Path, frames: int = 10, width: int = 64, height: 
     return folder
 
 
+def _openvino_missing() -> str | None:
+    from fhtp.runtime.sessions import openvino_missing
+
+    return openvino_missing()
+
+
+# The OpenVINO engine's tests run where the openvino extra is installed (`make test` installs
+# it through the dev extra) and say why they are skipped elsewhere.
+needs_openvino = pytest.mark.skipif(_openvino_missing() is not None,
+                                    reason="openvino is not installed (pip install 'fhtp[openvino]')")
+
 _BUNDLES: dict = {}
 
 
@@ -73,3 +85,25 @@ def tiny_bundle(tmp_path_factory, num_hands: int = 1, int8: bool = False, **over
         export_bundle(model, Labels.generic(cfg), load_taxonomy(), folder, int8=int8, log=lambda m: None)
         _BUNDLES[key] = (folder, model)
     return _BUNDLES[key]
+
+
+DEMO_BUNDLE = Path(__file__).resolve().parents[1] / "runtime" / "demo" / "bundle"
+
+
+def demo_bundle_copy(folder: str | Path, edit=None, drop: tuple[str, ...] = ()) -> Path:
+    """A copy of the shipped demo bundle (an FP32 + INT8 bundle exported by an earlier fhtp,
+    k=8, K=32, one hand) in `folder`; edit(manifest_dict) may change its manifest.json, and
+    the files in `drop` are left out. No torch, no export: a few milliseconds."""
+    import json
+    import shutil
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for file in DEMO_BUNDLE.iterdir():
+        if file.name not in drop:
+            shutil.copyfile(file, folder / file.name)
+    if edit is not None:
+        manifest = json.loads((folder / "manifest.json").read_text())
+        edit(manifest)
+        (folder / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    return folder

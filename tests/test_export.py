@@ -20,8 +20,8 @@ from fhtp.export import ExportError, export_bundle
 from fhtp.export.cli import main as export_cli
 from fhtp.models.checkpoint import Labels, save_checkpoint
 from fhtp.models.taxonomy import load_taxonomy
-from fhtp.runtime.bundle import (GRAPHS, LOCAL, MANIFEST_NAME, METADATA_KEY, TEXT_TABLE_INITIALIZER, graph_file,
-                                 load_manifest)
+from fhtp.runtime.bundle import (GRAPHS, LOCAL, MANIFEST_NAME, METADATA_KEY, TEXT_TABLE_INITIALIZER, StreamSpec,
+                                 graph_file, load_manifest)
 from test_export_support import briefly_trained, export_config, export_model, random_model
 
 ONNX_TYPES = {"uint8": onnx.TensorProto.UINT8, "float32": onnx.TensorProto.FLOAT, "bool": onnx.TensorProto.BOOL}
@@ -208,15 +208,15 @@ def test_export_uses_eval_mode_even_when_given_a_training_model(tmp_path):
 def test_manifest_carries_the_model_facts(two_hands):
     m, cfg = two_hands.manifest, two_hands.model.cfg
     assert m.config == cfg.to_dict()
-    assert m.labels == {"actions": two_hands.labels.actions, "objects": two_hands.labels.objects,
-                        "hand_types": two_hands.labels.hand_types}
-    assert m.input["width"] == cfg.input_width and m.input["height"] == cfg.input_height
-    assert m.input["layout"] == "NHWC" and m.input["dtype"] == "uint8"
-    assert m.stream == {"spacing": cfg.spacing, "segment_length": cfg.segment_length, "clip_length": cfg.clip_length}
-    assert m.hands["hand_names"] == ["left", "right"] and m.hands["typed_hands"] == ["left", "right"]
-    assert len(m.hands["joint_names"]) == 21 and len(m.hands["bones"]) == 20
+    assert m.labels.to_dict() == {"actions": two_hands.labels.actions, "objects": two_hands.labels.objects,
+                                  "hand_types": two_hands.labels.hand_types}
+    assert m.input.size == (cfg.input_width, cfg.input_height)
+    assert m.input.layout == "NHWC" and m.input.dtype == "uint8"
+    assert m.stream == StreamSpec(spacing=cfg.spacing, segment_length=cfg.segment_length, clip_length=cfg.clip_length)
+    assert m.hands.hand_names == ("left", "right") and m.hands.typed_hands == ("left", "right")
+    assert len(m.hands.joint_names) == 21 and len(m.hands.bones) == 20
     assert m.dims["J"] == 42 and m.dims["Hn"] == 2 and m.dims["T"] == cfg.num_hand_types
-    assert m.taxonomy["types"][0]["name"] == m.labels["hand_types"][0]
+    assert m.taxonomy["types"][0]["name"] == m.labels.hand_types[0]
     assert m.versions["torch"] and m.versions["onnxruntime"] and m.created
 
 
@@ -329,7 +329,7 @@ def test_cli_exports_a_checkpoint_and_prints_sizes_timings_and_next_steps(two_ha
     assert "fhtp-run" in out and "fhtp-bench" in out
     manifest = load_manifest(tmp_path / "bundle")
     assert manifest.default_intrinsics["width"] == 640
-    assert manifest.labels["actions"] == two_hands.labels.actions
+    assert list(manifest.labels.actions) == two_hands.labels.actions
 
 
 def test_cli_exports_a_random_init_preset(tmp_path):
@@ -338,7 +338,7 @@ def test_cli_exports_a_random_init_preset(tmp_path):
     assert code == 0, out
     manifest = load_manifest(tmp_path / "b")
     assert manifest.config["preset"] == "tiny" and manifest.dims["K"] == 16
-    assert manifest.labels["actions"][0] == "action_00"
+    assert manifest.labels.actions[0] == "action_00"
 
 
 def assert_one_line_failure(code, out, *fragments):

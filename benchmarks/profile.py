@@ -22,7 +22,7 @@ from pathlib import Path
 import onnxruntime as ort
 
 from fhtp.runtime.bundle import Manifest, graph_file
-from fhtp.runtime.graphs import ThreadSettings
+from fhtp.runtime.sessions import SessionSettings
 
 from .graphs import SPECS, contract_inputs
 
@@ -74,7 +74,7 @@ def _conv_flops(op: str, args: dict, weights: tuple[list[int], int] | None) -> t
 def op_profile(path: Path, feed: dict, threads: int, runs: int, top: int = 8) -> dict:
     """{"kernel_ms_per_call", "ops": [...], "convs": [...]} for one graph (see the module doc)."""
     with tempfile.TemporaryDirectory(prefix="fhtp-bench-prof-") as tmp:
-        so = ThreadSettings(threads, False).session_options()
+        so = SessionSettings(intra_op_threads=threads).ort_options()
         so.enable_profiling = True
         so.profile_file_prefix = os.path.join(tmp, "ort")
         so.optimized_model_filepath = os.path.join(tmp, "optimized.onnx")

@@ -17,7 +17,7 @@ import numpy as np
 import onnxruntime as ort
 
 from fhtp.runtime.bundle import graph_file
-from fhtp.runtime.graphs import ThreadSettings
+from fhtp.runtime.sessions import SessionSettings, ort_session
 
 from .timing import Latency, TimingPlan, time_calls
 
@@ -50,17 +50,17 @@ def scaling_points(config: dict, quick: bool) -> tuple[list[tuple[int, int]], li
     return sizes, lengths
 
 
-def _session(path: Path, threads: ThreadSettings) -> ort.InferenceSession:
-    return ort.InferenceSession(str(path), sess_options=threads.session_options(), providers=["CPUExecutionProvider"])
+def _session(path: Path, settings: SessionSettings) -> ort.InferenceSession:
+    return ort_session(path, settings)
 
 
-def _time_encoder(path: Path, width: int, height: int, threads: ThreadSettings, plan: TimingPlan) -> Latency:
+def _time_encoder(path: Path, width: int, height: int, threads: SessionSettings, plan: TimingPlan) -> Latency:
     session = _session(path, threads)
     image = np.random.default_rng(0).integers(0, 256, (1, height, width, 3), dtype=np.uint8)
     return time_calls(lambda: session.run(None, {"image": image}), plan)
 
 
-def _time_global(path: Path, K: int, D: int, threads: ThreadSettings, plan: TimingPlan) -> Latency:
+def _time_global(path: Path, K: int, D: int, threads: SessionSettings, plan: TimingPlan) -> Latency:
     session = _session(path, threads)
     feed = {"token": np.random.default_rng(0).standard_normal((1, K, D), dtype=np.float32),
             "valid": np.ones((1, K), bool)}
@@ -76,7 +76,7 @@ def bench_scaling(bundle: Path, config: dict, threads: int, plan: TimingPlan, qu
     from fhtp.models.config import FHTPConfig
     from fhtp.models.network import FHTP
 
-    settings = ThreadSettings(threads, False)
+    settings = SessionSettings(intra_op_threads=threads)
     base = {**config, "backbone_pretrained": None}
     W0, H0, K0, D = base["input_width"], base["input_height"], base["clip_length"], base["d_model"]
     sizes, lengths = scaling_points(config, quick)

@@ -22,10 +22,16 @@ from fhtp.models.network import FHTP
 
 from .graphs import output_names
 from .inputs import ClipBatch
-from .sessions import run_batched
 from fhtp.runtime.bundle import LOCAL
 
 ENCODER_CHUNK = 8  # frames per encoder run (bounds the activation memory of a full clip)
+
+
+def run_batched(session, feeds: dict[str, np.ndarray], chunk: int) -> list[np.ndarray]:
+    """Run `session` over the leading axis of every feed in chunks of `chunk`, concatenating outputs."""
+    total = len(next(iter(feeds.values())))
+    parts = [session.run(None, {k: v[i:i + chunk] for k, v in feeds.items()}) for i in range(0, total, chunk)]
+    return [np.concatenate([p[j] for p in parts]) for j in range(len(parts[0]))]
 
 
 @dataclass(frozen=True)

@@ -29,11 +29,11 @@ import onnx
 
 from fhtp.models.network import FHTP
 from fhtp.runtime.bundle import GRAPHS, TEXT_TABLE_INITIALIZER, Manifest, graph_file
+from fhtp.runtime.sessions import SessionSettings, ort_session
 
 from .calibration import CalibrationSource
 from .inputs import ClipBatch, jittered_intrinsics, validation_clips
 from .parity import GraphChain
-from .sessions import make_session
 
 CALIBRATION_FRAMES = 64
 VALIDATION_CLIPS = 32  # the held-out subject has ~2 clips per action of the generated set
@@ -241,10 +241,33 @@ def within_bounds(figures: dict) -> list[str]:
 
 
 # ---------------------------------------------------------------------- the bundle step
+@dataclass
+class Reference:
+    """The FP32 ONNX Runtime chain's outputs on the validation clips: what every other
+    precision and engine is compared with."""
+
+    clips: ClipBatch
+    outputs: dict[str, np.ndarray]
+
+
+def fp32_chain(folder: Path, cfg, manifest: Manifest) -> GraphChain:
+    """The FP32 graphs of `folder` in ONNX Runtime under the engine's session settings."""
+    sessions = {g.name: ort_session(folder / graph_file(g.name)) for g in GRAPHS}
+    return GraphChain(sessions["encoder"], sessions["local"], sessions["global"], cfg.segment_length,
+                      manifest.has_hand_type)
+
+
+def validation_reference(chain32: GraphChain, cfg, manifest: Manifest) -> Reference:
+    """Generated held-out clips (VALIDATION_SEED) and the FP32 chain's outputs on them."""
+    clips = validation_clips(cfg, manifest.default_intrinsics, VALIDATION_CLIPS, VALIDATION_SEED)
+    return Reference(clips, chain_outputs(chain32, clips))
+
+
 def quantize_bundle(model: FHTP, folder: Path, manifest: Manifest, calibration: CalibrationSource,
-                    log: Callable[[str], None] = print) -> None:
+                    log: Callable[[str], None] = print) -> Reference:
     """Write encoder_int8.onnx, local_int8.onnx and global_int8.onnx into `folder` (which holds the
-    FP32 graphs) and fill manifest.quantization and manifest.precisions."""
+    FP32 graphs) and fill manifest.quantization and manifest.precisions. Returns the FP32
+    reference on the validation clips (the OpenVINO agreement checks reuse it)."""
     cfg = model.cfg
     t0 = time.perf_counter()
     frames, what = calibration.frames(CALIBRATION_FRAMES, CALIBRATION_SEED)
@@ -256,12 +279,13 @@ def quantize_bundle(model: FHTP, folder: Path, manifest: Manifest, calibration: 
     int8 = {g.name: folder / graph_file(g.name, "int8") for g in GRAPHS}
 
     quantize_qdq(fp32["encoder"], int8["encoder"], [{"image": f[None]} for f in frames], settings)
-    sessions32 = {g: make_session(p) for g, p in fp32.items()}
-    enc8 = make_session(int8["encoder"])
+    sessions32 = {g: ort_session(p) for g, p in fp32.items()}
+    enc8 = ort_session(int8["encoder"])
     image = frames[:1]
     encoder_ms = median_latency_ms({"fp32": sessions32["encoder"], "int8": enc8}, {"image": image})
     log(f"  {int8['encoder'].name:<16} {_mb(int8['encoder']):>8}  static QDQ on {calibration_note}: "
-        f"{encoder_ms['fp32']:.1f} -> {encoder_ms['int8']:.1f} ms per frame (2 threads, {time.perf_counter() - t0:.1f} s)")
+        f"{encoder_ms['fp32']:.1f} -> {encoder_ms['int8']:.1f} ms per frame ({SessionSettings().resolved_threads()} threads, "
+        f"{time.perf_counter() - t0:.1f} s)")
     encoder_note = None
     if int8_encoder_slower(encoder_ms):
         # Small depthwise/hard-swish backbones (the tiny preset's MobileNetV3) can run slower in INT8 on
@@ -276,8 +300,8 @@ def quantize_bundle(model: FHTP, folder: Path, manifest: Manifest, calibration: 
     calib_clips = _clips_from_frames(frames, cfg, manifest.default_intrinsics)
     calib_local = _local_feeds(chain32, calib_clips)
     calib_global = _global_feeds(chain32, calib_clips, calib_local)
-    val_clips = validation_clips(cfg, manifest.default_intrinsics, VALIDATION_CLIPS, VALIDATION_SEED)
-    ref32 = chain_outputs(chain32, val_clips)
+    reference = validation_reference(chain32, cfg, manifest)
+    val_clips, ref32 = reference.clips, reference.outputs
 
     choices = {}
     for graph, calib_feeds in (("local", calib_local), ("global", calib_global)):
@@ -288,7 +312,7 @@ def quantize_bundle(model: FHTP, folder: Path, manifest: Manifest, calibration: 
         log(f"  {int8[graph].name:<16} {_mb(int8[graph]):>8}  {c['method']}: {c['reason']} "
             f"({time.perf_counter() - t:.1f} s)")
 
-    chain8 = GraphChain(enc8, make_session(int8["local"]), make_session(int8["global"]), cfg.segment_length, has_type)
+    chain8 = GraphChain(enc8, ort_session(int8["local"]), ort_session(int8["global"]), cfg.segment_length, has_type)
     out8 = chain_outputs(chain8, val_clips)
     figures = agreement(out8, ref32, val_clips)
     # The FP32 transformers on the INT8 encoder's features: what the encoder alone changes.
@@ -306,12 +330,14 @@ def quantize_bundle(model: FHTP, folder: Path, manifest: Manifest, calibration: 
         "agreement": figures,
         "validation": {"source": val_clips.source, "clips": len(val_clips),
                        "valid_lengths": [int(v.sum()) for v in val_clips.valid]},
-        "timing": {"threads": 2, "runs": TIMING_RUNS, "statistic": "median", "batch": 1},
+        "timing": {**SessionSettings().to_dict(), "runs": TIMING_RUNS, "statistic": "median", "batch": 1,
+                   "note": "the engine's default session settings (fhtp.runtime.sessions)"},
         "quality_bounds": QUALITY_BOUNDS,
         "min_speedup": MIN_SPEEDUP,
     }
     manifest.precisions = ["fp32", "int8"]
     log(f"  int8 agreement   {summarise_agreement(figures, val_clips.source)} ({time.perf_counter() - t0:.1f} s in all)")
+    return reference
 
 
 def choose_transformer(graph: str, src: Path, dst: Path, calib_feeds: list[dict[str, np.ndarray]], chain32: GraphChain,
@@ -330,7 +356,7 @@ def choose_transformer(graph: str, src: Path, dst: Path, calib_feeds: list[dict[
                 candidates[method] = path
             except Exception as e:  # a tool failure only removes that candidate; it is recorded
                 errors[method] = f"{type(e).__name__}: {str(e).splitlines()[0][:160]}"
-        sessions = {m: make_session(p) for m, p in candidates.items()}
+        sessions = {m: ort_session(p) for m, p in candidates.items()}
         latency = median_latency_ms(sessions, {k: v[:1] for k, v in calib_feeds[0].items()})
         records = {}
         for method, session in sessions.items():

@@ -70,7 +70,7 @@ def test_every_graph_precision_and_thread_count_is_timed_with_ordered_percentile
                     ("local", precision, threads, 1), ("global", precision, threads, 1)} <= seen
     for g in graphs:
         assert positive(g["median_ms"]) and g["median_ms"] <= g["p95_ms"] <= g["p99_ms"]
-        assert g["ort"]["intra_op_threads"] == g["threads"] and g["ort"]["spinning"] is False
+        assert g["session"]["intra_op_threads"] == g["threads"] and g["session"]["spinning"] is False
         assert positive(g["share_of_limit"]) and positive(g["achieved_gops"])
 
 

@@ -9,6 +9,10 @@ Kernels (each at every thread count asked for):
   int8  ort_qlinearconv3x3 ORT QLinearConv  -> MLAS quantized convolution (the INT8 encoder's path)
   int8  torch_int_mm      torch._int_mm s8  -> oneDNN
   bf16  torch_mm_bf16     torch.mm bfloat16 -> oneDNN (AMX-BF16 where present), for reference
+  bf16  openvino_matmul_bf16 / openvino_conv3x3_bf16  the FP32 graphs above, OpenVINO's bf16 hint
+  int8  openvino_matmul_int8 / openvino_conv3x3_int8  QDQ versions (u8 x s8), OpenVINO
+  (with --engines openvino; OpenVINO names the kernel it ran, e.g. brgconv_avx512_amx_I8,
+  in its per-layer performance counters, which is the path reported for these)
 Throughput counts 2 operations per multiply-accumulate (GFLOP/s, GOP/s) and uses the
 fastest call ("peak"); the median call is kept beside it.
 
@@ -28,6 +32,8 @@ from typing import Callable
 
 import numpy as np
 import onnxruntime as ort
+
+from fhtp.runtime.sessions import SessionSettings, ort_session
 
 from .timing import TimingPlan, time_calls
 
@@ -100,16 +106,64 @@ def _ort_kernels(size: int, conv_channels: int, conv_hw: int, rng: np.random.Gen
     return out
 
 
+def _openvino_kernels(size: int, conv_channels: int, conv_hw: int, rng: np.random.Generator):
+    """(name, precision, shape text, ops, model bytes, feed, OpenVINO precision) for the
+    OpenVINO kernels: the FP32 MatMul and Conv in bf16, and their QDQ versions in INT8."""
+    from onnx import TensorProto, helper, numpy_helper
+
+    T, n = TensorProto, numpy_helper.from_array
+    M = size
+    C, S = conv_channels, conv_hw
+
+    def qdq(x_name: str, w_name: str, w: np.ndarray, axis: int) -> tuple[list, list]:
+        nodes = [helper.make_node("QuantizeLinear", [x_name, "xs", "xz"], ["xq"]),
+                 helper.make_node("DequantizeLinear", ["xq", "xs", "xz"], ["xd"]),
+                 helper.make_node("DequantizeLinear", ["wq", "ws", "wz"], [w_name], axis=axis)]
+        inits = [n(np.array(0.02, np.float32), "xs"), n(np.array(128, np.uint8), "xz"), n(w, "wq"),
+                 n(np.full(w.shape[axis], 1e-3, np.float32), "ws"), n(np.zeros(w.shape[axis], np.int8), "wz")]
+        return nodes, inits
+
+    a = rng.standard_normal((M, M), dtype=np.float32)
+    x = rng.standard_normal((1, C, S, S), dtype=np.float32)
+    mm = _onnx_model([helper.make_node("MatMul", ["a", "w"], ["y"])], [helper.make_tensor_value_info("a", T.FLOAT, [M, M])],
+                     [helper.make_tensor_value_info("y", T.FLOAT, [M, M])],
+                     [n(rng.standard_normal((M, M), dtype=np.float32), "w")])
+    conv = _onnx_model([helper.make_node("Conv", ["x", "w"], ["y"], pads=[1, 1, 1, 1])],
+                       [helper.make_tensor_value_info("x", T.FLOAT, [1, C, S, S])],
+                       [helper.make_tensor_value_info("y", T.FLOAT, [1, C, S, S])],
+                       [n((0.05 * rng.standard_normal((C, C, 3, 3))).astype(np.float32), "w")])
+    nodes, inits = qdq("a", "wd", rng.integers(-127, 128, (M, M), dtype=np.int8), 1)
+    qmm = _onnx_model(nodes[:1] + nodes[1:] + [helper.make_node("MatMul", ["xd", "wd"], ["y"])],
+                      [helper.make_tensor_value_info("a", T.FLOAT, [M, M])],
+                      [helper.make_tensor_value_info("y", T.FLOAT, [M, M])], inits)
+    nodes, inits = qdq("x", "wd", rng.integers(-127, 128, (C, C, 3, 3), dtype=np.int8), 0)
+    qconv = _onnx_model(nodes + [helper.make_node("Conv", ["xd", "wd"], ["y"], pads=[1, 1, 1, 1])],
+                        [helper.make_tensor_value_info("x", T.FLOAT, [1, C, S, S])],
+                        [helper.make_tensor_value_info("y", T.FLOAT, [1, C, S, S])], inits)
+    mm_shape, conv_shape = f"{M}x{M} @ {M}x{M}", f"{C}->{C} ch, 3x3, {S}x{S}"
+    mm_ops, conv_ops = 2.0 * M ** 3, 2.0 * C * C * 9 * S * S
+    return [("openvino_matmul_bf16", "bf16", mm_shape, mm_ops, mm, {"a": a}, "bf16"),
+            ("openvino_conv3x3_bf16", "bf16", conv_shape, conv_ops, conv, {"x": x}, "bf16"),
+            ("openvino_matmul_int8", "int8", mm_shape + " QDQ u8s8", mm_ops, qmm, {"a": a}, "int8"),
+            ("openvino_conv3x3_int8", "int8", conv_shape + " QDQ u8s8 per-channel", conv_ops, qconv, {"x": x}, "int8")]
+
+
+def _openvino_kernel_path(request) -> str:
+    """OpenVINO's own name for the kernel of the heaviest layer in the last run (perf counters)."""
+    layers = [p for p in request.profiling_info if p.node_type in ("Convolution", "FullyConnected", "MatMul")]
+    if not layers:
+        return "OpenVINO CPU"
+    top = max(layers, key=lambda p: p.real_time.total_seconds())
+    return f"OpenVINO {top.node_type}: {top.exec_type}"
+
+
 ORT_PATHS = {"ort_matmul": "MLAS SGEMM", "ort_conv3x3": "MLAS NCHWc conv",
              "ort_matmulinteger": "MLAS QGEMM", "ort_qlinearconv3x3": "MLAS quantized conv"}
 
 
 def _ort_session(model: bytes, threads: int) -> ort.InferenceSession:
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.log_severity_level = 3
-    return ort.InferenceSession(model, sess_options=so, providers=["CPUExecutionProvider"])
+    """The engine's session settings (fhtp.runtime.sessions) at `threads` threads."""
+    return ort_session(model, SessionSettings(intra_op_threads=threads))
 
 
 # ---------------------------------------------------------------------- torch kernels
@@ -186,8 +240,9 @@ class PeakRun:
         return PeakRun(best, self.skipped)
 
 
-def run_kernels(threads_list: list[int], quick: bool, log: Callable[[str], None] = print) -> PeakRun:
-    """Every kernel at every thread count (see the module doc)."""
+def run_kernels(threads_list: list[int], quick: bool, log: Callable[[str], None] = print,
+                openvino: bool = False) -> PeakRun:
+    """Every kernel at every thread count (see the module doc); openvino: OpenVINO's too."""
     rng = np.random.default_rng(0)
     size = 768 if quick else 2048
     conv_channels, conv_hw = (128, 28) if quick else (256, 56)
@@ -209,7 +264,16 @@ def run_kernels(threads_list: list[int], quick: bool, log: Callable[[str], None]
         torch, torch_kernels, impls = None, [], {}
         skipped.append("torch kernels: torch is not installed")
 
+    ov_kernels = []
+    if openvino:
+        try:
+            ov_kernels = _openvino_kernels(size, conv_channels, conv_hw, rng)
+        except ImportError:
+            skipped.append("OpenVINO kernels: the onnx package is needed to build their graphs")
+
     for threads in threads_list:
+        for name, precision, shape, ops, model, feed, ov_precision in ov_kernels:
+            results.append(_time_openvino(name, precision, shape, ops, model, feed, ov_precision, threads, plan))
         for name, precision, shape, ops, model, feed in ort_kernels:
             session = _ort_session(model, threads)
             lat = time_calls(lambda: session.run(None, feed), plan)
@@ -233,10 +297,29 @@ def run_kernels(threads_list: list[int], quick: bool, log: Callable[[str], None]
     return PeakRun(results, skipped)
 
 
+def _time_openvino(name, precision, shape, ops, model: bytes, feed, ov_precision: str, threads: int,
+                   plan: TimingPlan) -> KernelResult:
+    import tempfile
+
+    from fhtp.runtime.sessions import openvino_compile, openvino_version
+
+    with tempfile.TemporaryDirectory(prefix="fhtp-bench-ov-") as tmp:
+        path = os.path.join(tmp, f"{name}.onnx")
+        with open(path, "wb") as f:
+            f.write(model)
+        settings = SessionSettings(engine="openvino", intra_op_threads=threads, compile_cache=False)
+        compiled = openvino_compile(path, settings, ov_precision, perf_counters=True).model
+    request = compiled.create_infer_request()
+    lat = time_calls(lambda: request.infer(feed), plan)
+    return KernelResult(name, precision, threads, shape, ops, ops / lat.min_ms / 1e6, ops / lat.median_ms / 1e6,
+                        f"openvino {openvino_version()}", _openvino_kernel_path(request))
+
+
 def peak_section(run: PeakRun, flags: dict[str, bool], measurements: int = 1) -> dict:
     """The limits section: every kernel with its instruction path, and per thread count
     limits[threads]["fp32"]: the best FP32 kernel (FMA limit); ["int8_conv"]: the INT8
-    convolution path that QDQ encoders take; ["int8"]: the best INT8 kernel of all."""
+    convolution path that QDQ encoders take in ORT; ["int8"]: the best INT8 kernel of all;
+    ["bf16"]: the best bf16 kernel; ["openvino_{bf16,int8}_{conv,matmul}"]: OpenVINO's."""
     threads_list = sorted({r.threads for r in run.results})
     limits: dict[str, dict] = {}
     labelled = []
@@ -253,7 +336,12 @@ def peak_section(run: PeakRun, flags: dict[str, bool], measurements: int = 1) ->
         entry = {}
         for key, pick in (("fp32", lambda r: r.precision == "fp32"),
                           ("int8_conv", lambda r: r.kernel == "ort_qlinearconv3x3"),
-                          ("int8", lambda r: r.precision == "int8")):
+                          ("int8", lambda r: r.precision == "int8"),
+                          ("bf16", lambda r: r.precision == "bf16"),
+                          ("openvino_bf16_conv", lambda r: r.kernel == "openvino_conv3x3_bf16"),
+                          ("openvino_bf16_matmul", lambda r: r.kernel == "openvino_matmul_bf16"),
+                          ("openvino_int8_conv", lambda r: r.kernel == "openvino_conv3x3_int8"),
+                          ("openvino_int8_matmul", lambda r: r.kernel == "openvino_matmul_int8")):
             cands = [r for r in mine if pick(r)]
             if cands:
                 best = max(cands, key=lambda r: r.peak_gops)

@@ -95,7 +95,7 @@ def _verify_against_checkpoint(bundle: Path, manifest: Manifest, checkpoint: Pat
             raise ExportError(f"{checkpoint}: its hand-type text table differs from the one in {bundle / 'local.onnx'}")
     t = time.perf_counter()
     parity = run_parity(model, bundle, manifest, seed=VERIFY_SEED)
-    log(f"  parity against {checkpoint.name}: {paritysummary(parity)} ({time.perf_counter() - t:.1f} s)")
+    log(f"  parity against {checkpoint.name}: {parity_summary(parity)} ({time.perf_counter() - t:.1f} s)")
     failures = parity_failures(parity)
     if failures:
         raise ExportError(f"{bundle}: graphs no longer match {checkpoint}: {'; '.join(failures[:4])}")

@@ -12,7 +12,7 @@ from fhtp.runtime.bundle import graph_file
 from fhtp.runtime.geometry import FrameGeometry, Intrinsics
 from fhtp.runtime.sources import Source, SourceInfo
 from fhtp.runtime.stats import rss_mb
-from runtime_support import tiny_bundle, write_clip
+from runtime_support import needs_openvino, tiny_bundle, write_clip
 
 TOL = dict(rtol=1e-5, atol=1e-5)
 
@@ -24,16 +24,24 @@ def bundle(tmp_path_factory):
 
 
 class OfflineGraphs:
-    """The three graphs run directly with onnxruntime, batch by batch, as an offline
-    evaluation would: the reference the engine must match."""
+    """The three graphs run directly with onnxruntime (or OpenVINO), batch by batch, as an
+    offline evaluation would: the reference the engine must match."""
 
-    def __init__(self, folder, precision="fp32"):
-        self.s = {g: ort.InferenceSession(str(folder / graph_file(g, precision)), providers=["CPUExecutionProvider"])
-                  for g in ("encoder", "local", "global")}
+    def __init__(self, folder, precision="fp32", engine="ort"):
+        if engine == "ort":
+            self.s = {g: ort.InferenceSession(str(folder / graph_file(g, precision)), providers=["CPUExecutionProvider"])
+                      for g in ("encoder", "local", "global")}
+            self.names = {g: [o.name for o in s.get_outputs()] for g, s in self.s.items()}
+        else:
+            from fhtp.runtime.sessions import GRAPH_PRECISION, OpenVinoSession, SessionSettings
+
+            settings = SessionSettings(engine="openvino", compile_cache=False)
+            self.s = {g: OpenVinoSession(folder / graph_file(g, GRAPH_PRECISION[precision]), settings, precision)
+                      for g in ("encoder", "local", "global")}
+            self.names = {g: s.output_names for g, s in self.s.items()}
 
     def run(self, graph, **feeds):
-        s = self.s[graph]
-        return dict(zip([o.name for o in s.get_outputs()], s.run(None, feeds)))
+        return dict(zip(self.names[graph], self.s[graph].run(None, feeds)))
 
     def features(self, frames):
         return self.run("encoder", image=frames)["feature"]
@@ -71,12 +79,12 @@ def split(results):
     return ([r for r in results if isinstance(r, FrameResult)], [r for r in results if isinstance(r, ActionResult)])
 
 
-def offline_reference(folder, engine, frames, intrinsics, precision="fp32"):
+def offline_reference(folder, engine, frames, intrinsics, precision="fp32", engine_name="ort"):
     """Per-frame outputs from the local graph on each aligned segment (last one padded),
     and per segment the global graph on the clip of the last K/k segments (padding at the
     end while fewer exist)."""
     k, K = engine.k, engine.K
-    g = OfflineGraphs(folder, precision)
+    g = OfflineGraphs(folder, precision, engine_name)
     feats = g.features(frames)
     per_frame, tokens, valid, actions = [], [], [], []
     for start in range(0, len(frames), k):
@@ -94,13 +102,16 @@ def offline_reference(folder, engine, frames, intrinsics, precision="fp32"):
     return per_frame, actions
 
 
-@pytest.mark.parametrize("n, precision", [(19, "fp32"), (8, "fp32"), (3, "fp32"), (19, "int8")])
-def test_segment_mode_equals_the_graphs_on_aligned_windows(bundle, n, precision):
+@pytest.mark.parametrize("n, precision, engine_name", [
+    (19, "fp32", "ort"), (8, "fp32", "ort"), (3, "fp32", "ort"), (19, "int8", "ort"),
+    *(pytest.param(19, p, "openvino", marks=needs_openvino, id=f"19-{p}-openvino") for p in ("fp32", "bf16", "int8"))])
+def test_segment_mode_equals_the_graphs_on_aligned_windows(bundle, n, precision, engine_name, tmp_path):
+    """On either engine, at every precision it offers: the engine's graphs run offline are the reference."""
     folder, _ = bundle
-    engine = Engine.load(folder, EngineOptions(precision=precision))
+    engine = Engine.load(folder, EngineOptions(precision=precision, engine=engine_name, cache_dir=str(tmp_path)))
     frames, intrinsics = frames_and_intrinsics(n, engine)
     per_frame, actions = split(stream_all(engine, frames, intrinsics))
-    ref_frames, ref_actions = offline_reference(folder, engine, frames, intrinsics, precision)
+    ref_frames, ref_actions = offline_reference(folder, engine, frames, intrinsics, precision, engine_name)
     assert [r.frame_index for r in per_frame] == list(range(n))
     for got, want in zip(per_frame, ref_frames, strict=True):
         np.testing.assert_allclose(got.joints2d_input, want["joints2d"], **TOL)

@@ -21,6 +21,11 @@ from fhtp.runtime.skeleton import JOINTS_PER_HAND, hand_names
 from . import metrics as M
 
 
+# The 2D joint error is reported in pixels of a frame this wide (the paper's input, 480x270),
+# whatever the model's own input size, so models of different input sizes compare.
+REFERENCE_WIDTH_PX = 480
+
+
 @dataclass
 class Predictions:
     """A model's outputs over one split. W windows, F distinct real frames."""
@@ -39,6 +44,11 @@ class Predictions:
     object_gt: np.ndarray  # (F,)
     hand_type_pred: np.ndarray | None  # (F, Hn) or None without a hand-type head
     hand_type_gt: np.ndarray  # (F, Hn)
+    # 2D joints in model-input pixels, and the input width (the 2D error is reported at the
+    # paper's 480-pixel-wide input: HTT's 480x270). Empty when not collected.
+    joints2d_pred_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))  # (F, J, 2)
+    joints2d_gt_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))  # (F, J, 2)
+    input_width: int = REFERENCE_WIDTH_PX
 
 
 @torch.no_grad()
@@ -49,13 +59,15 @@ def predict(model: torch.nn.Module, loader, device: torch.device | str = "cpu", 
     cfg = model.cfg
     Hn = cfg.num_typed_hands
     w_video, w_action, w_logits = [], [], []
-    frames: dict[str, list] = {k: [] for k in ("video", "index", "pred", "gt", "jvalid", "opred", "ogt", "tpred", "tgt")}
+    frames: dict[str, list] = {k: [] for k in ("video", "index", "pred", "gt", "jvalid", "opred", "ogt", "tpred", "tgt",
+                                               "pred2d", "gt2d")}
     seen: set[tuple[str, int]] = set()
     for batch in loader:
         with autocast(device, amp):
             out = model(batch["frames"].to(device), batch["valid"].to(device), batch["intrinsics"].to(device))
         logits = out["action_logits"].float().cpu().numpy()
         pred3d = out["joints3d"].float().cpu().numpy()
+        pred2d = out["joints2d"].float().cpu().numpy()
         obj = out["object_logits"].argmax(-1).cpu().numpy()
         types = out["hand_type_logits"].argmax(-1).cpu().numpy() if "hand_type_logits" in out else None
         valid = batch["valid"].numpy()
@@ -73,6 +85,8 @@ def predict(model: torch.nn.Module, loader, device: torch.device | str = "cpu", 
                 frames["index"].append(key[1])
                 frames["pred"].append(pred3d[b, t])
                 frames["gt"].append(batch["joints3d"][b, t].numpy())
+                frames["pred2d"].append(pred2d[b, t])
+                frames["gt2d"].append(batch["joints2d"][b, t].numpy())
                 frames["jvalid"].append(batch["joints_valid"][b, t].numpy())
                 frames["opred"].append(obj[b, t])
                 frames["ogt"].append(int(batch["object"][b, t]))
@@ -94,6 +108,8 @@ def predict(model: torch.nn.Module, loader, device: torch.device | str = "cpu", 
         object_pred=np.asarray(frames["opred"], dtype=np.int64), object_gt=np.asarray(frames["ogt"], dtype=np.int64),
         hand_type_pred=stack("tpred", (Hn,), np.int64) if cfg.has_hand_type_head else None,
         hand_type_gt=stack("tgt", (Hn,), np.int64),
+        joints2d_pred_px=stack("pred2d", (J, 2), np.float64), joints2d_gt_px=stack("gt2d", (J, 2), np.float64),
+        input_width=cfg.input_width,
     )
 
 
@@ -117,6 +133,7 @@ class EvalReport:
     object: M.Accuracy
     hand_type: dict[str, M.Accuracy]  # per typed hand (right / left)
     pose: dict[str, M.HandPoseMetrics]  # per hand
+    joints2d_err_px: dict[str, float | None]  # per hand: mean 2D joint error, px of a 480-wide frame (REFERENCE_WIDTH_PX)
     action_confusion: np.ndarray = field(repr=False)  # (A, A) per video, rows = ground truth
     per_action: dict[str, dict] | None = None
 
@@ -133,6 +150,12 @@ class EvalReport:
     @property
     def mepe_ra_mm(self) -> float | None:
         return self._mean(lambda m: m.root_aligned.epe_mean_mm)
+
+    @property
+    def mean_2d_err_px(self) -> float | None:
+        """The mean 2D joint error over hands, in pixels of a 480-wide frame."""
+        values = [v for v in self.joints2d_err_px.values() if v is not None]
+        return float(np.mean(values)) if values else None
 
     @property
     def auc_camera(self) -> float | None:
@@ -158,6 +181,7 @@ class EvalReport:
             "hand_type_acc": self.hand_type_accuracy,
             "mepe_mm": self.mepe_mm,
             "mepe_ra_mm": self.mepe_ra_mm,
+            "mean_2d_err_px": self.mean_2d_err_px,
             "auc_camera": self.auc_camera,
             "auc_root_aligned": self.auc_root_aligned,
         }
@@ -171,6 +195,7 @@ class EvalReport:
             "object": self.object.to_dict(),
             "hand_type": {h: a.to_dict() for h, a in self.hand_type.items()},
             "pose": {h: m.to_dict() for h, m in self.pose.items()},
+            "joints2d_err_px": self.joints2d_err_px,
             "per_action": self.per_action,
         }
 
@@ -199,11 +224,12 @@ def _report(preds: Predictions, num_actions: int) -> EvalReport:
     names = hand_names(preds.num_hands)
     va = M.video_actions(preds.window_logits, preds.window_video, preds.window_action)
     window_pred = preds.window_logits.argmax(axis=1) if len(preds.window_logits) else np.zeros(0, np.int64)
-    pose = {}
+    pose, err2d = {}, {}
     for h, name in enumerate(names):
         sl = slice(h * JOINTS_PER_HAND, (h + 1) * JOINTS_PER_HAND)
         keep = preds.joints_valid[:, h]
         pose[name] = M.hand_pose_metrics(preds.joints3d_pred_m[keep, sl], preds.joints3d_gt_m[keep, sl], preds.num_hands)
+        err2d[name] = _mean_2d_error_px(preds, keep, sl)
     hand_type = {}
     if preds.hand_type_pred is not None:
         for i, name in enumerate(names[-preds.typed_hands:]):
@@ -213,8 +239,17 @@ def _report(preds: Predictions, num_actions: int) -> EvalReport:
         frames=len(preds.frame_video),
         action_video=va.accuracy(), action_window=M.frame_accuracy(window_pred, preds.window_action),
         object=M.frame_accuracy(preds.object_pred, preds.object_gt), hand_type=hand_type, pose=pose,
-        action_confusion=M.confusion_matrix(va.pred, va.target, num_actions),
+        joints2d_err_px=err2d, action_confusion=M.confusion_matrix(va.pred, va.target, num_actions),
     )
+
+
+def _mean_2d_error_px(preds: Predictions, keep: np.ndarray, joints: slice) -> float | None:
+    """Mean Euclidean 2D joint error of one hand over its annotated frames, in pixels of a
+    REFERENCE_WIDTH_PX-wide frame; None without 2D predictions or annotated frames."""
+    if len(preds.joints2d_pred_px) != len(preds.joints_valid) or not keep.any():
+        return None
+    d = np.linalg.norm(preds.joints2d_pred_px[keep, joints] - preds.joints2d_gt_px[keep, joints], axis=-1)
+    return float(d.mean() * REFERENCE_WIDTH_PX / preds.input_width)
 
 
 def _subset(preds: Predictions, videos: set[str]) -> Predictions:
@@ -233,6 +268,9 @@ def _subset(preds: Predictions, videos: set[str]) -> Predictions:
         object_pred=preds.object_pred[f], object_gt=preds.object_gt[f],
         hand_type_pred=None if preds.hand_type_pred is None else preds.hand_type_pred[f],
         hand_type_gt=preds.hand_type_gt[f],
+        joints2d_pred_px=preds.joints2d_pred_px[f] if len(preds.joints2d_pred_px) else preds.joints2d_pred_px,
+        joints2d_gt_px=preds.joints2d_gt_px[f] if len(preds.joints2d_gt_px) else preds.joints2d_gt_px,
+        input_width=preds.input_width,
     )
 
 
@@ -256,7 +294,8 @@ def report_markdown(report: EvalReport, title: str = "fhtp-eval") -> str:
              f"| object accuracy, per frame (%) | {_pct(s['object_acc'])} |"]
     for hand, acc in report.hand_type.items():
         lines.append(f"| hand-type accuracy, {hand} hand, per frame (%) | {_pct(acc.value)} |")
-    lines += [f"| MEPE (mm) | {_num(s['mepe_mm'])} |", f"| MEPE-RA (mm) | {_num(s['mepe_ra_mm'])} |", ""]
+    lines += [f"| MEPE (mm) | {_num(s['mepe_mm'])} |", f"| MEPE-RA (mm) | {_num(s['mepe_ra_mm'])} |",
+              f"| mean 2D joint error (px at {REFERENCE_WIDTH_PX} wide) | {_num(s['mean_2d_err_px'])} |", ""]
     cam = M.camera_range(report.num_hands)
     ra = M.ROOT_ALIGNED_RANGE
     lines += [f"| hand | frames | MEPE (mm) | AUC {cam.start_mm:g}-{cam.stop_mm:g} mm | MEPE-RA (mm) | "

@@ -28,11 +28,12 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 from fhtp.models.checkpoint import Labels, load_state_checked, save_checkpoint
 from fhtp.models.network import FHTP
 from fhtp.models.taxonomy import Taxonomy
+from fhtp.runtime.errors import FhtpError
 
 from . import distributed as D
 from .evaluate import autocast, compute_report, predict
 from .losses import fhtp_loss
-from .optim import TrainConfig, build_optimizer
+from .optim import TrainConfig, build_optimizer, per_step_schedule
 from .train_state import TrainState, capture_rng_state, load_train_state, restore_rng_state, save_train_state
 
 CONFIG_FILE = "config.json"
@@ -43,7 +44,7 @@ BEST = "best.safetensors"
 LOSS_KEYS = ("total", "action", "pose2d", "depth", "object", "hand_type")
 
 
-class RunError(ValueError):
+class RunError(FhtpError, ValueError):
     """The run directory cannot be started or resumed as asked; the message says why."""
 
 
@@ -63,6 +64,105 @@ def selection_score(summary: dict) -> tuple[float, float]:
     return (-1.0 if acc is None else acc, -math.inf if mepe is None else -mepe)
 
 
+class TrainStep:
+    """One optimisation step on a collated clip batch: forward (under bf16/fp16 autocast when
+    train_cfg.amp), the HTT loss in float32, backward, gradient clipping, the optimizer step.
+
+    forward: the module to call (a DistributedDataParallel wrapper of model, or model itself).
+    Without an optimizer, Adam with the schedule's first learning rate is built. scheduler: a
+    per-step schedule to advance after each step; ema: a ModelEMA to update. Returns the
+    losses as floats.
+    """
+
+    def __init__(self, model: FHTP, train_cfg: TrainConfig, device: torch.device, *,
+                 optimizer: torch.optim.Optimizer | None = None, scaler: torch.amp.GradScaler | None = None,
+                 forward: torch.nn.Module | None = None, scheduler=None, ema: "ModelEMA | None" = None):
+        self.model, self.cfg, self.device = model, model.cfg, device
+        self.scheduler, self.ema = scheduler, ema
+        self.amp = bool(train_cfg.amp)
+        if optimizer is None:
+            if train_cfg.channels_last:
+                model.encoder.to(memory_format=torch.channels_last)
+            optimizer = build_optimizer(model, train_cfg)[0]
+        self.optimizer = optimizer
+        self.scaler = scaler or torch.amp.GradScaler("cuda", enabled=self.amp and device.type == "cuda")
+        self.forward = forward or model
+        self.clip_norm = train_cfg.grad_clip_norm
+        self.params = [p for p in model.parameters() if p.requires_grad]
+
+    def __call__(self, batch: dict) -> dict[str, float]:
+        batch = {k: v.to(self.device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+        with autocast(self.device, self.amp):
+            out = self.forward(batch["frames"], batch["valid"], batch["intrinsics"])
+        out = {k: v.float() for k, v in out.items()}
+        losses = fhtp_loss(out, batch, self.cfg)
+        if not torch.isfinite(losses["total"]):
+            return {k: float(v.detach()) for k, v in losses.items()}
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(losses["total"]).backward()
+        if self.clip_norm > 0:
+            self.scaler.unscale_(self.optimizer)
+            torch.nn.utils.clip_grad_norm_(self.params, self.clip_norm)
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        if self.scheduler is not None:
+            self.scheduler.step()
+        if self.ema is not None:
+            self.ema.update(self.model)
+        return {k: float(v.detach()) for k, v in losses.items()}
+
+
+class ModelEMA:
+    """An exponential moving average of a model's weights and buffers (as timm's ModelEmaV2):
+    ema = d * ema + (1 - d) * weights after every step, d ramping up as (1 + n) / (10 + n)
+    to `decay`, so the average is not dominated by the random initialisation."""
+
+    def __init__(self, model: FHTP, decay: float):
+        import copy
+
+        self.module = copy.deepcopy(model).eval()
+        for p in self.module.parameters():
+            p.requires_grad_(False)
+        self.decay = float(decay)
+        self.updates = 0
+
+    @torch.no_grad()
+    def update(self, model: FHTP) -> None:
+        self.updates += 1
+        d = min(self.decay, (1 + self.updates) / (10 + self.updates))
+        for avg, now in zip(self.module.state_dict().values(), model.state_dict().values()):
+            if avg.dtype.is_floating_point:
+                avg.lerp_(now.detach(), 1.0 - d)
+            else:
+                avg.copy_(now)
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {**{f"ema.{k}": v for k, v in self.module.state_dict().items()},
+                "ema_updates": torch.tensor(self.updates, dtype=torch.int64)}
+
+    def load(self, state: dict[str, torch.Tensor], model: FHTP) -> None:
+        """Restore from state_dict(); a state without EMA (an older run) starts it from model."""
+        weights = {k[len("ema."):]: v for k, v in state.items() if k.startswith("ema.")}
+        if not weights:
+            self.module.load_state_dict(model.state_dict())
+            return
+        load_state_checked(self.module, weights, "the training state's EMA weights")
+        self.updates = int(state.get("ema_updates", torch.tensor(0)))
+
+
+def amp_available(device: torch.device, log: Callable[[str], None] = print) -> bool:
+    """Whether mixed precision can run on device: CUDA always; a CPU only with bfloat16
+    instructions (AVX512-BF16 or AMX), else a one-line notice and float32."""
+    if device.type != "cpu":
+        return True
+    cpu = getattr(torch, "cpu", None)
+    checks = [getattr(cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
+    if any(check is not None and check() for check in checks):
+        return True
+    log("note: this CPU has no bfloat16 instructions (AVX512-BF16 or AMX); training in float32 instead of --amp")
+    return False
+
+
 def _default_collate():
     from .data import collate_clips
 
@@ -78,7 +178,9 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
     run_info: JSON saved in config.json under "data" (dataset kind, root, ...); extra: JSON put
     into every checkpoint's metadata (e.g. default_intrinsics). With resume=True the run
     directory's last checkpoint and state are loaded first and training continues after them.
-    Every rank calls fit; rank 0 alone validates and writes files.
+    Every rank calls fit; rank 0 alone validates and writes files. With train_cfg.ema_decay,
+    validation and best.safetensors use the exponential moving average of the weights
+    (last.safetensors keeps the raw weights the optimizer continues from).
     """
     train_cfg.validate()
     cfg = model.cfg
@@ -87,7 +189,7 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
     log = log or (lambda line: print(line, flush=True))
     say = log if ctx.is_main else (lambda line: None)
     device = ctx.device
-    amp = bool(train_cfg.amp)
+    amp = amp_available(device, log=say) if train_cfg.amp else False
 
     if ctx.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -102,13 +204,30 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
         load_state_checked(model, weights, str(run_dir / LAST))
         start_epoch, best, elapsed = state.epoch, state.best, state.elapsed_s
     model.to(device)
-    optimizer, scheduler = build_optimizer(model, train_cfg)
+    if train_cfg.channels_last:
+        model.encoder.to(memory_format=torch.channels_last)
+    sampler = DistributedSampler(train_set, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True,
+                                 seed=train_cfg.seed, drop_last=False)
+    loader = DataLoader(train_set, batch_size=train_cfg.batch_size, sampler=sampler, num_workers=train_cfg.workers,
+                        collate_fn=collate_fn, drop_last=len(sampler) > train_cfg.batch_size,
+                        pin_memory=device.type == "cuda", persistent_workers=train_cfg.workers > 0)
+    # Validation: None when the data has no validation split; only rank 0 validates.
+    has_val = val_set is not None
+    val_loader = None
+    if has_val and ctx.is_main:
+        val_loader = DataLoader(val_set, batch_size=train_cfg.batch_size, shuffle=False, num_workers=train_cfg.workers,
+                                collate_fn=collate_fn)
+
+    optimizer, scheduler = build_optimizer(model, train_cfg, steps_per_epoch=len(loader))
     scaler = torch.amp.GradScaler("cuda", enabled=amp and device.type == "cuda")
+    ema = ModelEMA(model, train_cfg.ema_decay) if train_cfg.ema_decay > 0 else None
     if state is not None:
         optimizer.load_state_dict(state.optimizer)
         scheduler.load_state_dict(state.scheduler)
         if state.scaler:
             scaler.load_state_dict(state.scaler)
+        if ema is not None:
+            ema.load(state.ema, model)
         if len(state.rng) == ctx.world_size:
             restore_rng_state(state.rng[ctx.rank])
         else:
@@ -125,16 +244,8 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
         _truncate_metrics(run_dir / METRICS_FILE, start_epoch)
 
     ddp_model = D.wrap_model(model, ctx)
-    sampler = DistributedSampler(train_set, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True,
-                                 seed=train_cfg.seed, drop_last=False)
-    loader = DataLoader(train_set, batch_size=train_cfg.batch_size, sampler=sampler, num_workers=train_cfg.workers,
-                        collate_fn=collate_fn, drop_last=len(sampler) > train_cfg.batch_size,
-                        pin_memory=device.type == "cuda")
-    val_loader = None
-    if val_set is not None and ctx.is_main:
-        val_loader = DataLoader(val_set, batch_size=train_cfg.batch_size, shuffle=False, num_workers=train_cfg.workers,
-                                collate_fn=collate_fn)
-    params = [p for p in model.parameters() if p.requires_grad]
+    train_step = TrainStep(model, train_cfg.replace(amp=amp), device, optimizer=optimizer, scaler=scaler,
+                           forward=ddp_model, scheduler=scheduler if per_step_schedule(train_cfg) else None, ema=ema)
     history: list[dict] = []
     if start_epoch >= train_cfg.epochs:
         say(f"{run_dir}: already trained for {start_epoch} epochs (--epochs {train_cfg.epochs}); nothing to do")
@@ -144,39 +255,18 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
         sampler.set_epoch(epoch)
         if hasattr(train_set, "set_epoch"):  # the data layer's random windows and augmentation
             train_set.set_epoch(epoch)
-        ddp_model.train()
-        sums = {k: 0.0 for k in LOSS_KEYS}
-        steps = 0
         lr = optimizer.param_groups[0]["lr"]
         bar = _progress(loader, f"epoch {epoch + 1}/{train_cfg.epochs}", enabled=progress and ctx.is_main)
-        for batch in bar:
-            batch = {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
-            with autocast(device, amp):
-                out = ddp_model(batch["frames"], batch["valid"], batch["intrinsics"])
-            out = {k: v.float() for k, v in out.items()}
-            losses = fhtp_loss(out, batch, cfg)
-            if not torch.isfinite(losses["total"]):
-                raise FloatingPointError(f"training loss became {losses['total'].item()} at epoch {epoch + 1}, step {steps + 1} "
-                                         f"({', '.join(f'{k} {v.item():.3g}' for k, v in losses.items())}); lower --lr")
-            optimizer.zero_grad(set_to_none=True)
-            scaler.scale(losses["total"]).backward()
-            if train_cfg.grad_clip_norm > 0:
-                scaler.unscale_(optimizer)
-                torch.nn.utils.clip_grad_norm_(params, train_cfg.grad_clip_norm)
-            scaler.step(optimizer)
-            scaler.update()
-            steps += 1
-            for k in LOSS_KEYS:
-                sums[k] += float(losses[k].detach())
-            if hasattr(bar, "set_postfix_str"):
-                bar.set_postfix_str(_loss_text({k: v / steps for k, v in sums.items()}), refresh=False)
-        scheduler.step()
-        train_losses = D.all_reduce_mean({k: v / max(steps, 1) for k, v in sums.items()}, ctx)
+        train_losses, steps = _train_epoch(ddp_model, train_step, bar, epoch)
+        if not per_step_schedule(train_cfg):
+            scheduler.step()
+        train_losses = D.all_reduce_mean(train_losses, ctx)
 
         line: dict = {"epoch": epoch + 1, "lr": lr, "steps": steps, "train": train_losses}
         last_epoch = epoch + 1 == train_cfg.epochs
+        eval_model = ema.module if ema is not None else model
         if val_loader is not None and ((epoch + 1) % train_cfg.val_every == 0 or last_epoch):
-            report = compute_report(predict(model, val_loader, device, amp), labels)
+            report = compute_report(predict(eval_model, val_loader, device, amp), labels)
             line["val"] = report.summary()
         epoch_s = time.perf_counter() - t0
         elapsed += epoch_s
@@ -192,31 +282,58 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
             line["weights_sha256"] = digests
             if len(set(digests)) != 1:
                 raise RuntimeError(f"epoch {epoch + 1}: the {ctx.world_size} ranks hold different weights ({digests})")
-        if "val" in line:
-            improved = not best or selection_score(line["val"]) > selection_score(best)
-            if improved:
-                best = {**line["val"], "epoch": epoch + 1, "elapsed_s": line["elapsed_s"]}
-        else:
-            # Without a validation split, best is the latest model.
-            improved = val_loader is None
-            if improved:
-                best = {"epoch": epoch + 1, "elapsed_s": line["elapsed_s"], "train_total": train_losses["total"]}
+        best, improved = choose_best(best, line, has_val=has_val)
         line["best_epoch"] = best.get("epoch")
         if ctx.is_main:
             with open(run_dir / METRICS_FILE, "a", encoding="utf-8") as f:
                 f.write(json.dumps(line) + "\n")
-            meta = {**(extra or {}), "epoch": epoch + 1, "val": line.get("val"), "train": train_losses}
-            save_checkpoint(run_dir / LAST, model, labels, taxonomy, extra=meta)
+            meta = {**(extra or {}), "epoch": epoch + 1, "val": line.get("val"), "train": train_losses,
+                    "weights": "ema" if ema is not None else "raw"}
+            save_checkpoint(run_dir / LAST, model, labels, taxonomy, extra={**meta, "weights": "raw"})
             save_train_state(run_dir / LAST_STATE, TrainState(
                 epoch=epoch + 1, optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(),
-                scaler=scaler.state_dict(), rng=rng_states, best=best, elapsed_s=elapsed))
+                scaler=scaler.state_dict(), rng=rng_states, best=best, elapsed_s=elapsed,
+                ema=ema.state_dict() if ema is not None else {}))
             if improved:
-                save_checkpoint(run_dir / BEST, model, labels, taxonomy, extra=meta)
+                save_checkpoint(run_dir / BEST, eval_model, labels, taxonomy, extra=meta)
         history.append(line)
         say(_epoch_text(line, train_cfg.epochs, improved))
         D.barrier(ctx)
     return FitResult(run_dir=run_dir, epochs=max(start_epoch, train_cfg.epochs), best=best, elapsed_s=elapsed,
                      history=history)
+
+
+def _train_epoch(ddp_model: torch.nn.Module, train_step: "TrainStep", batches, epoch: int) -> tuple[dict[str, float], int]:
+    """One pass over the loader: the mean of each loss term and the number of steps."""
+    ddp_model.train()
+    sums = {k: 0.0 for k in LOSS_KEYS}
+    steps = 0
+    for batch in batches:
+        losses = train_step(batch)
+        if not math.isfinite(losses["total"]):
+            raise FloatingPointError(f"training loss became {losses['total']} at epoch {epoch + 1}, step {steps + 1} "
+                                     f"({', '.join(f'{k} {v:.3g}' for k, v in losses.items())}); lower --lr")
+        steps += 1
+        for k in LOSS_KEYS:
+            sums[k] += losses[k]
+        if hasattr(batches, "set_postfix_str"):
+            batches.set_postfix_str(_loss_text({k: v / steps for k, v in sums.items()}), refresh=False)
+    return {k: v / max(steps, 1) for k, v in sums.items()}, steps
+
+
+def choose_best(best: dict, line: dict, *, has_val: bool) -> tuple[dict, bool]:
+    """The best-so-far record after an epoch's metrics line, and whether this epoch is it.
+
+    With a validation split, the best validation score (selection_score); epochs that were
+    not validated (val_every) never replace it. Without a validation split, the latest epoch.
+    """
+    if has_val:
+        if "val" not in line:
+            return best, False
+        if best and selection_score(line["val"]) <= selection_score(best):
+            return best, False
+        return {**line["val"], "epoch": line["epoch"], "elapsed_s": line["elapsed_s"]}, True
+    return {"epoch": line["epoch"], "elapsed_s": line["elapsed_s"], "train_total": line["train"]["total"]}, True
 
 
 # ---------------------------------------------------------------------- helpers
@@ -297,6 +414,10 @@ def _epoch_text(line: dict, epochs: int, improved: bool) -> str:
         def mm(x):
             return "n/a" if x is None else f"{x:.1f} mm"
 
+        def px(x):
+            return "n/a" if x is None else f"{x:.1f} px"
+
         text += (f"  | val action {pct(val['action_video_acc'])} (window {pct(val['action_window_acc'])})"
-                 f"  hand type {pct(val['hand_type_acc'])}  object {pct(val['object_acc'])}  MEPE {mm(val['mepe_mm'])}")
+                 f"  hand type {pct(val['hand_type_acc'])}  object {pct(val['object_acc'])}  MEPE {mm(val['mepe_mm'])}"
+                 f" (RA {mm(val.get('mepe_ra_mm'))})  2D {px(val.get('mean_2d_err_px'))}")
     return text + ("  *best*" if improved else "")

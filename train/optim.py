@@ -9,12 +9,16 @@ learning rate and a shorter schedule; its values are below and in the README.
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
 from dataclasses import dataclass
 
 import torch
 
 from fhtp.models.config import ConfigError, _coerce
+
+
+SCHEDULES = ("step", "cosine")
 
 
 @dataclass
@@ -24,11 +28,18 @@ class TrainConfig:
     lr: float = 3e-5
     lr_step_epochs: int = 15  # multiply the learning rate by lr_gamma every lr_step_epochs epochs
     lr_gamma: float = 0.1
+    # step: lr * lr_gamma every lr_step_epochs (the paper's). cosine: linear warm-up over
+    # warmup_epochs, then a cosine decay to lr * min_lr_ratio at the last step (per step).
+    schedule: str = "step"
+    warmup_epochs: float = 0.0
+    min_lr_ratio: float = 0.01
+    ema_decay: float = 0.0  # > 0: validate and ship an exponential moving average of the weights
     weight_decay: float = 0.0
     grad_clip_norm: float = 1.0  # max global L2 norm of the gradients; 0 turns clipping off
     workers: int = 2  # DataLoader worker processes per rank
     seed: int = 0
-    amp: bool = False  # autocast: float16 + GradScaler on CUDA, bfloat16 on CPU
+    amp: bool = False  # autocast: float16 + GradScaler on CUDA, bfloat16 on CPU (AMX-BF16 where present)
+    channels_last: bool = False  # the backbone's weights and activations in NHWC (oneDNN's fast convolutions)
     val_every: int = 1  # validate every n-th epoch (and always after the last)
 
     def validate(self) -> "TrainConfig":
@@ -45,6 +56,11 @@ class TrainConfig:
         need(self.grad_clip_norm >= 0, "grad_clip_norm", "must be >= 0 (0 = off)")
         need(self.workers >= 0, "workers", "must be >= 0")
         need(self.val_every >= 1, "val_every", "must be at least 1")
+        need(self.schedule in SCHEDULES, "schedule", f"must be one of {', '.join(SCHEDULES)}")
+        need(0 <= self.warmup_epochs < self.epochs or self.warmup_epochs == 0, "warmup_epochs",
+             "must be >= 0 and below epochs")
+        need(0 <= self.min_lr_ratio <= 1, "min_lr_ratio", "must be in [0, 1]")
+        need(0 <= self.ema_decay < 1, "ema_decay", "must be in [0, 1) (0 = off)")
         return self
 
     def to_dict(self) -> dict:
@@ -64,12 +80,16 @@ class TrainConfig:
 
 
 # The tiny preset trains from scratch (no ImageNet weights here) on 2 CPU cores: a larger
-# learning rate (3e-5 barely moves a random-init network in the minutes it has), /10 for
-# the last epochs, batch 4 (more steps per minute than 8).
+# learning rate (3e-5 barely moves a random-init network in the minutes it has) with a
+# short warm-up and a cosine decay, an EMA of the weights, batch 4 (more steps per minute
+# than 8), the backbone channels-last (oneDNN's NHWC convolutions: 3-4x faster on this
+# CPU). bf16 autocast is off: MobileNetV3's depthwise convolutions gain nothing from AMX
+# (python -m fhtp.benchmarks.train_throughput measures it per backbone).
 TRAIN_PRESETS: dict[str, dict] = {
-    "paper-fpha": {},
-    "paper-h2o": {},
-    "tiny": {"epochs": 8, "batch_size": 4, "lr": 1e-3, "lr_step_epochs": 6},
+    "paper-fpha": {"channels_last": True},
+    "paper-h2o": {"channels_last": True},
+    "tiny": {"epochs": 8, "batch_size": 4, "lr": 1e-3, "schedule": "cosine", "warmup_epochs": 0.5,
+             "ema_decay": 0.998, "channels_last": True},
 }
 
 
@@ -78,9 +98,30 @@ def train_preset(name: str) -> TrainConfig:
     return TrainConfig.from_dict(TRAIN_PRESETS.get(name, {}), source=f"training preset {name}")
 
 
-def build_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.StepLR]:
-    """Adam over the trainable parameters and the step schedule (stepped once per epoch)."""
+def per_step_schedule(cfg: TrainConfig) -> bool:
+    """Whether the schedule advances after every optimizer step (cosine) or every epoch (step)."""
+    return cfg.schedule == "cosine"
+
+
+def lr_factor(cfg: TrainConfig, step: int, steps_per_epoch: int) -> float:
+    """The cosine schedule's multiplier of cfg.lr after `step` optimizer steps."""
+    total = max(1, cfg.epochs * steps_per_epoch)
+    warmup = int(round(cfg.warmup_epochs * steps_per_epoch))
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = min(1.0, (step - warmup) / max(1, total - warmup))
+    return cfg.min_lr_ratio + (1.0 - cfg.min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def build_optimizer(model: torch.nn.Module, cfg: TrainConfig, steps_per_epoch: int = 1):
+    """Adam over the trainable parameters and the schedule: StepLR stepped once per epoch
+    (schedule=step), or warm-up + cosine stepped after every optimizer step (schedule=cosine;
+    steps_per_epoch sizes it)."""
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
-    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_step_epochs, gamma=cfg.lr_gamma)
+    if cfg.schedule == "cosine":
+        scheduler = torch.optim.lr_scheduler.LambdaLR(
+            optimizer, lambda step: lr_factor(cfg, step, max(1, steps_per_epoch)))
+    else:
+        scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_step_epochs, gamma=cfg.lr_gamma)
     return optimizer, scheduler

@@ -19,11 +19,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from fhtp.runtime.errors import FhtpError
+
 STATE_FORMAT = "fhtp-train-state"
 STATE_VERSION = 1
 
 
-class TrainStateError(ValueError):
+class TrainStateError(FhtpError, ValueError):
     """The training-state file is missing, unreadable or does not fit the run."""
 
 
@@ -71,6 +73,7 @@ class TrainState:
     rng: list[dict]  # one capture_rng_state() per rank, index = rank
     best: dict = field(default_factory=dict)  # best validation score and its epoch
     elapsed_s: float = 0.0  # training wall time so far, for time-to-best figures
+    ema: dict = field(default_factory=dict)  # ModelEMA.state_dict() tensors ({} without EMA)
 
 
 def save_train_state(path: str | Path, state: TrainState) -> Path:
@@ -87,6 +90,8 @@ def save_train_state(path: str | Path, state: TrainState) -> Path:
             else:
                 plain[name] = value
         opt_json["state"][str(pid)] = plain
+    for name, value in state.ema.items():
+        tensors[name] = value.detach().cpu().contiguous()
     rng_json = []
     for rank, rng in enumerate(state.rng):
         tensors[f"rng.{rank}.torch"] = torch.tensor(rng["torch"], dtype=torch.uint8)
@@ -147,6 +152,7 @@ def load_train_state(path: str | Path) -> TrainState:
             rng.append(entry)
         return TrainState(epoch=int(metadata["epoch"]), optimizer=optimizer,
                           scheduler=json.loads(metadata["scheduler"]), scaler=json.loads(metadata["scaler"]),
-                          rng=rng, best=json.loads(metadata["best"]), elapsed_s=float(metadata["elapsed_s"]))
+                          rng=rng, best=json.loads(metadata["best"]), elapsed_s=float(metadata["elapsed_s"]),
+                          ema={k: v for k, v in tensors.items() if k.startswith("ema")})
     except (KeyError, ValueError, TypeError) as e:
         raise TrainStateError(f"{path}: malformed training state ({type(e).__name__}: {e})") from None

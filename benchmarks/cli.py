@@ -36,6 +36,19 @@ def _command(ctx: click.Context) -> str:
     return shlex.join(words)
 
 
+def _engines(value: str) -> tuple[str, ...]:
+    """--engines as a tuple of known, installed engines (BadParameter otherwise)."""
+    from fhtp.runtime.sessions import ENGINES, OPENVINO_EXTRA, openvino_missing
+
+    names = tuple(dict.fromkeys(v.strip() for v in value.split(",") if v.strip()))
+    unknown = [n for n in names if n not in ENGINES]
+    if not names or unknown:
+        raise click.BadParameter(f"{value!r}: give engines from {', '.join(ENGINES)}, comma-separated", param_hint="--engines")
+    if "openvino" in names and (missing := openvino_missing()):
+        raise click.BadParameter(f"openvino: {missing}; install the extra: {OPENVINO_EXTRA}", param_hint="--engines")
+    return names
+
+
 def _writable_dir(path: Path) -> Path:
     """The output folder, created; BadParameter when it cannot be."""
     try:
@@ -67,13 +80,15 @@ def _writable_dir(path: Path) -> Path:
 @click.option("--int8/--no-int8", default=True, show_default=True, help="With --preset: also export INT8 graphs.")
 @click.option("--clip", type=click.Path(path_type=Path, dir_okay=False, exists=True),
               help="Video for the end-to-end runs, e.g. from fhtp-synth (default: one rendered at twice the input size, 30 fps).")
+@click.option("--engines", default="ort", show_default=True, metavar="ort[,openvino]",
+              help="Engines to measure side by side (openvino: fp32, bf16 and int8; needs the openvino extra).")
 @click.option("--spinning", is_flag=True, help="Let ORT threads busy-wait (the engine's default is off).")
 @click.option("--max-load", type=click.FloatRange(min=0), default=0.7, show_default=True,
               help="Wait for the 1-minute load average to fall to this before measuring.")
 @click.option("--wait-quiet", "wait_quiet_s", type=click.FloatRange(min=0), default=None,
               help="Seconds to wait at most for a quiet machine (default 0 with --quick, else 600).")
 def main(model, preset, checkpoint, out, quick, threads, micro_batch, engine_micro_batch, precisions, int8, clip,
-         spinning, max_load, wait_quiet_s):
+         engines, spinning, max_load, wait_quiet_s):
     """Benchmark a bundle on this CPU: per-graph latency (FP32/INT8, 1 and 2 threads), the
     engine end to end (file and a live 30 fps source), PyTorch baselines, the machine's
     FP32/INT8 limit, scaling with input size and K. Writes JSON, Markdown and PNG plots."""
@@ -81,9 +96,10 @@ def main(model, preset, checkpoint, out, quick, threads, micro_batch, engine_mic
         raise click.UsageError("give exactly one of --model BUNDLE or --preset NAME")
     if checkpoint is not None and not checkpoint.is_file():
         raise click.BadParameter(f"{checkpoint}: file not found", param_hint="--checkpoint")
+    engines = _engines(engines)
     out = _writable_dir(out)
     options = BenchOptions(out=out, model=model, preset=preset, checkpoint=checkpoint, quick=quick, threads=threads,
-                           micro_batch=micro_batch, engine_micro_batch=engine_micro_batch,
+                           engines=engines, micro_batch=micro_batch, engine_micro_batch=engine_micro_batch,
                            precisions=tuple(precisions) or None, int8=int8, clip=clip, spinning=spinning, max_load=max_load,
                            wait_quiet_s=wait_quiet_s, command=_command(click.get_current_context()))
     try:

@@ -75,6 +75,8 @@ class EngineRun:
     cold_start: dict  # seconds from spawn: imports, load, first result, first action
     torch_imported: bool
     summary: dict
+    engine: str = "ort"
+    compile_cache: str | None = None  # OpenVINO: "empty" (first compile) or "warm" (cached blobs)
 
     @property
     def update_ms(self) -> float | None:
@@ -84,6 +86,7 @@ class EngineRun:
 
     def to_dict(self) -> dict:
         return {
+            "engine": self.engine, "compile_cache": self.compile_cache,
             "precision": self.precision, "pose_mode": self.pose_mode, "live": self.live, "fps": self.fps,
             "threads": self.threads, "micro_batch": self.micro_batch, "frames": self.frames,
             "wall_s": round(self.wall_s, 3), "sampled_fps": round(self.sampled_fps, 2),
@@ -119,22 +122,36 @@ def stage_shares(latency_ms: dict, wall_s: float) -> dict[str, float]:
 
 def run_engine(bundle: Path, source: Path, *, precision: str, threads: int, micro_batch: int = 1,
                pose_mode: str = "segment", live: bool = False, fps: float | None = None,
-               max_frames: int | None = None, timeout_s: float = 600.0) -> EngineRun:
-    """Run the engine on `source` in a fresh interpreter and collect its figures."""
+               max_frames: int | None = None, timeout_s: float = 600.0, engine: str = "ort",
+               cache_dir: Path | None = None, allow_low_agreement: bool = False) -> EngineRun:
+    """Run the engine on `source` in a fresh interpreter and collect its figures. engine,
+    cache_dir (OpenVINO's compile cache; its state before the run is recorded),
+    allow_low_agreement: as EngineOptions."""
+    cache_state = None
+    if engine == "openvino":
+        cache_state = "warm" if cache_dir is not None and any(Path(cache_dir).rglob("*.blob")) else "empty"
     with tempfile.TemporaryDirectory(prefix="fhtp-bench-run-") as tmp:
         out = Path(tmp) / "run.json"
+        # A video file is paced at its own frame rate (the engine refuses another one for it).
         args = {"bundle": str(bundle), "source": str(source), "precision": precision, "threads": threads,
-                "micro_batch": micro_batch, "pose_mode": pose_mode, "realtime": live, "fps": fps,
-                "max_frames": max_frames, "out": str(out)}
+                "micro_batch": micro_batch, "pose_mode": pose_mode, "realtime": live,
+                "fps": None if Path(source).is_file() else fps,
+                "max_frames": max_frames, "out": str(out), "engine": engine,
+                "cache_dir": None if cache_dir is None else str(cache_dir), "allow_low_agreement": allow_low_agreement}
         env = {**os.environ, "PYTHONWARNINGS": "ignore"}
         t_spawn = time.time()
         proc = subprocess.run([sys.executable, "-m", "fhtp.benchmarks.engine_worker", json.dumps(args)],
                               capture_output=True, text=True, env=env, timeout=timeout_s)
         if proc.returncode != 0 or not out.is_file():
             lines = (proc.stderr or proc.stdout or "no output").strip().splitlines()
-            raise EngineRunError(f"engine run on {source} ({precision}) failed: {lines[-1] if lines else 'no output'}")
+            raise EngineRunError(f"engine run on {source} ({engine} {precision}) failed: "
+                                 f"{lines[-1] if lines else 'no output'}")
         report = json.loads(out.read_text(encoding="utf-8"))
-    return _engine_run(report, t_spawn, precision, pose_mode, live, fps, threads, micro_batch)
+    run = _engine_run(report, t_spawn, precision, pose_mode, live, fps, threads, micro_batch)
+    run.engine, run.compile_cache = engine, cache_state
+    if live:
+        run.fps = report["summary"]["source"].get("fps") or fps
+    return run
 
 
 def _engine_run(report: dict, t_spawn: float, precision: str, pose_mode: str, live: bool, fps: float | None,

@@ -25,7 +25,9 @@ def main(argv: list[str]) -> int:
 
     t_imported = time.time()
     options = EngineOptions(precision=args["precision"], intra_op_threads=args["threads"],
-                            micro_batch=args["micro_batch"], pose_mode=args["pose_mode"])
+                            micro_batch=args["micro_batch"], pose_mode=args["pose_mode"],
+                            engine=args.get("engine", "ort"), cache_dir=args.get("cache_dir"),
+                            allow_low_agreement=bool(args.get("allow_low_agreement")))
     engine = Engine.load(args["bundle"], options)
     t_loaded = time.time()
     pose_ms: list[float] = []

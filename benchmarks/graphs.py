@@ -17,7 +17,7 @@ from fhtp.runtime.bundle import ENCODER, GLOBAL, LOCAL, GraphSpec, Manifest
 from fhtp.runtime.graphs import GraphRunner, open_graph
 from fhtp.runtime.sessions import SessionSettings
 
-from .timing import Latency, TimingPlan, time_calls
+from .timing import Latency, TimingPlan, time_calls, time_interleaved
 
 SPECS = {"encoder": ENCODER, "local": LOCAL, "global": GLOBAL}
 
@@ -91,21 +91,28 @@ def bench_graphs(folder: Path, manifest: Manifest, precisions: list[str], thread
                  plan: TimingPlan, spinning: bool = False, log: Callable[[str], None] = print,
                  extra_encoder_batches: tuple[int, ...] = (),
                  engine_precisions: dict[str, list[str]] | None = None) -> list[GraphTiming]:
-    """Every engine x precision x thread count x graph at batch 1; the encoder also at the
+    """Every engine x precision x graph at batch 1, per thread count; the encoder also at the
     micro-batch (and any extra batch sizes, e.g. the engine's). engine_precisions: the
-    precisions per engine (default: ORT at `precisions`)."""
+    precisions per engine (default: ORT at `precisions`). All configurations of one thread
+    count are timed together in interleaved rounds (time_interleaved), so that engines and
+    precisions compared side by side saw the same machine load."""
     encoder_batches = sorted({1, micro_batch, *extra_encoder_batches})
     out = []
-    for engine, chosen in (engine_precisions or {"ort": precisions}).items():
-        for precision in chosen:
-            for threads in threads_list:
-                for graph in SPECS:
-                    for batch in (encoder_batches if graph == "encoder" else [1]):
-                        # Slow configurations (big batches) keep their run count, not their time.
-                        t = time_graph(folder, manifest, graph, precision, threads, batch, plan.scaled(batch), spinning,
-                                       engine)
-                        log(f"  {engine:<8} {graph:<8} {precision} {threads} thr  batch {batch}: median "
-                            f"{t.latency.median_ms:8.2f} ms  p95 {t.latency.p95_ms:8.2f}  p99 {t.latency.p99_ms:8.2f}  "
-                            f"(n={t.latency.n})")
-                        out.append(t)
+    for threads in threads_list:
+        configs = [(engine, precision, graph, batch) for engine, chosen in (engine_precisions or {"ort": precisions}).items()
+                   for precision in chosen for graph in SPECS
+                   for batch in (encoder_batches if graph == "encoder" else [1])]
+        runners, calls = [], []
+        for engine, precision, graph, batch in configs:
+            runner = graph_runner(folder, manifest, graph, precision, threads, batch, spinning, engine)
+            feed = contract_inputs(SPECS[graph], manifest, batch)
+            runners.append(runner)
+            calls.append(lambda r=runner, f=feed: r.run(f))
+        for (engine, precision, graph, batch), runner, latency in zip(configs, runners, time_interleaved(calls, plan)):
+            t = GraphTiming(graph, precision, threads, batch, latency, session_record(runner), engine)
+            log(f"  {engine:<8} {graph:<8} {precision} {threads} thr  batch {batch}: median "
+                f"{t.latency.median_ms:8.2f} ms  p95 {t.latency.p95_ms:8.2f}  p99 {t.latency.p99_ms:8.2f}  "
+                f"(n={t.latency.n})")
+            out.append(t)
+        del runners, calls
     return out

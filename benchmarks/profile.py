@@ -121,11 +121,60 @@ def op_profile(path: Path, feed: dict, threads: int, runs: int, top: int = 8) ->
     }
 
 
-def profile_graphs(folder: Path, manifest: Manifest, precisions: list[str], threads: int, runs: int) -> dict:
-    """Profile of every graph and precision at batch 1."""
+def profile_graphs(folder: Path, manifest: Manifest, precisions: list[str], threads: int, runs: int,
+                   openvino_precisions: list[str] = ()) -> dict:
+    """Profile of every graph and precision at batch 1 (ORT's profiler); with
+    openvino_precisions also OpenVINO's per-layer counters (keys "openvino encoder_int8" ...)."""
     out: dict[str, dict] = {}
     for precision in precisions:
         for graph, spec in SPECS.items():
             feed = contract_inputs(spec, manifest, 1)
             out[f"{graph}_{precision}"] = op_profile(folder / graph_file(graph, precision), feed, threads, runs)
+    for precision in openvino_precisions:
+        for graph in SPECS:
+            out[f"openvino {graph}_{precision}"] = openvino_profile(folder, manifest, graph, precision, threads, runs)
     return out
+
+
+def openvino_profile(folder: Path, manifest: Manifest, graph: str, precision: str, threads: int, runs: int,
+                     top: int = 8) -> dict:
+    """Where a graph's time goes on OpenVINO, from its per-layer performance counters (the
+    kernel each layer ran, e.g. brgconv_avx512_amx_I8): time per layer type, per kernel,
+    the share spent in AMX kernels, and the slowest layers that are not on AMX."""
+    from fhtp.runtime.sessions import GRAPH_PRECISION, SessionSettings, openvino_compile
+
+    spec = SPECS[graph]
+    shapes = {t.name: list(manifest.resolve_shape(t, N=1, B=1)) for t in spec.inputs}
+    compiled = openvino_compile(folder / graph_file(graph, GRAPH_PRECISION[precision]),
+                                SessionSettings(engine="openvino", intra_op_threads=threads, compile_cache=False),
+                                precision, shapes, perf_counters=True).model
+    request = compiled.create_infer_request()
+    feed = contract_inputs(spec, manifest, 1)
+    request.infer(feed)  # the first run (lazy init) is left out
+    per_type: dict[str, float] = defaultdict(float)
+    per_kernel: dict[str, float] = defaultdict(float)
+    per_layer: dict[tuple[str, str, str], float] = defaultdict(float)
+    for _ in range(runs):
+        request.infer(feed)
+        for p in request.profiling_info:
+            ms = p.real_time.total_seconds() * 1e3
+            if ms <= 0:
+                continue
+            per_type[p.node_type] += ms
+            per_kernel[p.exec_type] += ms
+            per_layer[(p.node_name, p.node_type, p.exec_type)] += ms
+    total = sum(per_type.values())
+    amx = sum(ms for kernel, ms in per_kernel.items() if "amx" in kernel.lower())
+    slow = sorted(((k, ms) for k, ms in per_layer.items() if "amx" not in k[2].lower()), key=lambda kv: -kv[1])
+    return {
+        "kernel_ms_per_call": round(total / runs, 4),
+        "ops": [{"op": op, "ms_per_call": round(ms / runs, 4), "share": round(ms / total, 4) if total else 0.0}
+                for op, ms in sorted(per_type.items(), key=lambda kv: -kv[1])[:top]],
+        "kernels": [{"kernel": k, "ms_per_call": round(ms / runs, 4), "share": round(ms / total, 4) if total else 0.0,
+                     "amx": "amx" in k.lower()} for k, ms in sorted(per_kernel.items(), key=lambda kv: -kv[1])[:top]],
+        "amx_share": round(amx / total, 4) if total else 0.0,
+        "slowest_not_amx": [{"layer": name, "op": op, "kernel": kernel, "ms_per_call": round(ms / runs, 4)}
+                            for (name, op, kernel), ms in slow[:5]],
+        "runs": runs,
+        "source": "OpenVINO per-layer performance counters (PERF_COUNT)",
+    }

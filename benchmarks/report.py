@@ -49,7 +49,7 @@ def markdown(report: dict) -> str:
            f"Load average at start: {' / '.join(str(x) for x in m['load_average_at_start'])}  ",
            _noise_line(report["load"]),
            f"Model: {b['description']}; input {b['input']}, k={b['k']}, K={b['K']}, spacing {b['spacing']}  ",
-           f"ORT: {s['ort']}", ""]
+           f"ORT: {s['ort']}  ", f"Engines: {', '.join(s.get('engines', ['ort']))}", ""]
 
     lim = report["limits"]
     if lim.get("kernels"):
@@ -60,14 +60,26 @@ def markdown(report: dict) -> str:
 
     g = report["graphs"]
     if g:
-        out += ["**Per graph** (ONNX Runtime via the engine's GraphRunner; ms per call)", ""]
-        out += _table(["graph", "precision", "threads", "batch", "median", "p95", "p99", "G(FL)OP/s", "share of limit"],
-                      [[e["graph"], e["precision"], e["threads"], e["batch"], _f(e["median_ms"]), _f(e["p95_ms"]),
+        out += ["**Per graph** (the engine's graph runners; all configurations of a thread count timed in "
+                "interleaved rounds; ms per call)", ""]
+        out += _table(["engine", "graph", "precision", "threads", "batch", "median", "p95", "p99", "G(FL)OP/s",
+                       "share of limit"],
+                      [[e.get("engine", "ort"), e["graph"], e["precision"], e["threads"], e["batch"], _f(e["median_ms"]),
+                        _f(e["p95_ms"]),
                         _f(e["p99_ms"]), _f(e.get("achieved_gops"), 1),
                         f"{_pct(e.get('share_of_limit'))} of {e['limit_kernel']}" if e.get("limit_kernel") else "–"]
                        for e in g])
 
-    prof = report.get("profile", {}).get("graphs", {})
+    prof = {k: v for k, v in report.get("profile", {}).get("graphs", {}).items() if not k.startswith("openvino ")}
+    ov_prof = {k: v for k, v in report.get("profile", {}).get("graphs", {}).items() if k.startswith("openvino ")}
+    if ov_prof:
+        out += [f"**Where the time goes on OpenVINO** (its per-layer performance counters, "
+                f"{report['profile']['threads']} threads, batch 1)", ""]
+        out += _table(["graph", "layer ms", "AMX share", "kernels (share of layer time)", "slowest layers not on AMX"],
+                      [[name.replace("openvino ", "").replace("_", " "), _f(p["kernel_ms_per_call"]), _pct(p["amx_share"]),
+                        ", ".join(f"{k['kernel']} {100 * k['share']:.0f} %" for k in p["kernels"][:3]),
+                        ", ".join(f"{x['op']} {x['kernel']} {x['ms_per_call']:.2f} ms" for x in p["slowest_not_amx"][:2])
+                        or "–"] for name, p in ov_prof.items()])
     if prof:
         out += [f"**Where the time goes** (ORT profiler, {report['profile']['threads']} threads, batch 1; "
                 "kernel time per call and the top operator types)", ""]
@@ -90,7 +102,9 @@ def markdown(report: dict) -> str:
         rows = []
         for r in runs:
             kind = f"live {r['fps']:.0f} fps" if r["live"] else "file"
-            rows.append([f"{kind}, {r['pose_mode']}", r["precision"], _f(r["sampled_fps"], 1),
+            cache = f" (cache {r['compile_cache']})" if r.get("compile_cache") else ""
+            rows.append([f"{kind}, {r['pose_mode']}", f"{r.get('engine', 'ort')}{cache}", r["precision"],
+                         _f(r["sampled_fps"], 1),
                          _pct(r.get("bound_share")) if not r["live"] else "–",
                          f"{r['frames']['dropped']}/{r['frames']['sampled']}",
                          _f((r["frame_to_pose"] or {}).get("median_ms"), 0) + " / " +
@@ -99,15 +113,18 @@ def markdown(report: dict) -> str:
                          _f((r["frame_to_action"] or {}).get("p95_ms"), 0),
                          _pct(r["cpu_load_of_machine"]), _f(r["peak_rss_mb"], 0),
                          _f(r["cold_start_s"].get("first_result"), 2)])
-        out += _table(["run", "precision", "sampled fps", "of encoder bound", "dropped", "frame→pose ms p50 / p95",
+        out += _table(["run", "engine", "precision", "sampled fps", "of encoder bound", "dropped", "frame→pose ms p50 / p95",
                        "frame→action ms p50 / p95", "CPU (of machine)", "peak RSS MB", "first result s"], rows)
-        shares = [[r["precision"], *(_pct(r["stage_shares"].get(k)) for k in
-                                     ("encoder", "local", "global", "other", "decode_thread"))]
+        shares = [[r.get("engine", "ort"), r["precision"], *(_pct(r["stage_shares"].get(k)) for k in
+                                                          ("encoder", "local", "global", "other", "decode_thread")),
+                   _f((r.get("pipeline_bound") or {}).get("inference_fps"), 1),
+                   _f((r.get("pipeline_bound") or {}).get("decode_fps"), 1), _pct(r.get("pipeline_bound_share"))]
                   for r in e2e.get("file", [])]
         if shares:
-            out += ["Stage shares of the file runs' wall time (decode runs in its own thread, in parallel):", ""]
-            out += _table(["precision", "encoder", "local", "global", "other (inference thread)", "decode thread"],
-                          shares)
+            out += ["Stage shares of the file runs' wall time (decode runs in its own thread, in parallel), and the "
+                    "pipeline's bounds (inference: per-graph medians; decode: the reader's time per sampled frame):", ""]
+            out += _table(["engine", "precision", "encoder", "local", "global", "other (inference thread)",
+                           "decode thread", "inference bound fps", "decode bound fps", "of min(bounds)"], shares)
 
     base = report["baselines"]
     if base.get("ratios"):
@@ -117,6 +134,16 @@ def markdown(report: dict) -> str:
                        for row in base["ratios"]])
     elif base.get("skipped"):
         out += [f"PyTorch baselines skipped: {base['skipped']}", ""]
+
+    peer = (report.get("peers") or {}).get("mediapipe_hands") or {}
+    if peer.get("rows"):
+        out += [f"**Peer: MediaPipe Hands** {peer.get('version')} on the same generated clip "
+                f"({peer['frame_size'][0]}x{peer['frame_size'][1]}, every frame; {peer['threads']})", ""]
+        out += _table(["model", "frames", "median ms per frame", "p95"],
+                      [[r["model"], r["frames"], _f(r["median_ms"]), _f(r["p95_ms"])] for r in peer["rows"]])
+        out += [peer["note"] + ".", ""]
+    elif peer.get("skipped"):
+        out += [f"Peer row (MediaPipe Hands) skipped: {peer['skipped']}", ""]
 
     sc = report["scaling"]
     if sc.get("points"):

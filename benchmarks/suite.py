@@ -31,6 +31,7 @@ from .report import write_report
 from .timing import TimingPlan
 
 REPORT_VERSION = 1
+ENGINE_LABELS = {"ort": "ORT", "openvino": "OpenVINO"}
 LIVE_FPS = 30.0
 INT8_OPS = frozenset({"QLinearConv", "QLinearMatMul", "MatMulInteger", "ConvInteger", "DynamicQuantizeLinear",
                       "QuantizeLinear", "MatMulIntegerToFloat", "QGemm"})
@@ -51,7 +52,8 @@ class BenchOptions:
     micro_batch: the encoder's second batch size in the per-graph table; engine_micro_batch:
     the engine's micro-batch in the end-to-end runs. precisions: None = every one the
     bundle has. clip: a video for the end-to-end runs (default: one rendered at twice the
-    input size, 30 fps). max_load / wait_quiet_s: wait (at most wait_quiet_s; default 0 in quick mode,
+    input size, 30 fps). engines: "ort" and/or "openvino", measured side by side (OpenVINO
+    at fp32, bf16 and, where the bundle has INT8 graphs, int8). max_load / wait_quiet_s: wait (at most wait_quiet_s; default 0 in quick mode,
     600 s otherwise) for the 1-minute load average to fall to max_load before starting.
     """
 
@@ -67,6 +69,7 @@ class BenchOptions:
     int8: bool = True
     spinning: bool = False
     clip: Path | None = None
+    engines: tuple[str, ...] = ("ort",)
     max_load: float = 0.7
     wait_quiet_s: float | None = None
     command: str = "fhtp-bench"
@@ -254,6 +257,7 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
     if missing:
         raise BenchError(f"--precision {', '.join(missing)}: the bundle {folder} has only {', '.join(manifest.precisions)}")
     T = options.main_threads
+    engine_precisions = engine_precision_plan(options.engines, precisions)
     monitor = LoadMonitor()
     skipped: list[str] = []
     samples: dict[str, list[float]] = {}
@@ -282,7 +286,7 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
 
     # -- machine limit (measured again after the per-graph tables in a full run; the best counts)
     with monitor.section("machine limit", log):
-        peak_run = run_kernels(options.threads_list, options.quick, log=log)
+        peak_run = run_kernels(options.threads_list, options.quick, log=log, openvino="openvino" in options.engines)
 
     # -- costs
     cost = graph_costs(manifest, model if torch_ok else None)
@@ -293,37 +297,42 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
     with monitor.section("per graph", log):
         timings = bench_graphs(folder, manifest, precisions, options.threads_list,
                                options.micro_batch, plans.graphs, options.spinning, log=log,
-                               extra_encoder_batches=(options.engine_micro_batch,))
+                               extra_encoder_batches=(options.engine_micro_batch,), engine_precisions=engine_precisions)
     measurements = 1
     if not options.quick:
         with monitor.section("machine limit, again", log):
-            peak_run = peak_run.best_with(run_kernels(options.threads_list, options.quick, log=log))
+            peak_run = peak_run.best_with(run_kernels(options.threads_list, options.quick, log=log,
+                                                      openvino="openvino" in options.engines))
         measurements = 2
     limits = peak_section(peak_run, machine["kernel_flags"], measurements)
     skipped += limits["skipped"]
     quantized = {(g, p): (_graph_is_quantized(folder / graph_file(g, p)) if p != "fp32" else False)
                  for p in precisions for g in ("encoder", "local", "global")}
+    quantized.update({(g, "bf16"): False for g in ("encoder", "local", "global")})
     graphs = [_graph_entry(t, cost, limits["limits"], quantized) for t in timings]
     for t in timings:
         if t.threads == T and t.batch == 1:
-            samples[f"{t.graph} {t.precision}"] = t.latency.samples_ms
+            samples[f"{'' if t.engine == 'ort' else t.engine + ' '}{t.graph} {t.precision}"] = t.latency.samples_ms
     with monitor.section("profile", log):
-        profile = {"threads": T, "graphs": profile_graphs(folder, manifest, precisions, T, plans.profile_runs)}
+        profile = {"threads": T, "graphs": profile_graphs(folder, manifest, precisions, T, plans.profile_runs,
+                                                          engine_precisions.get("openvino", []))}
     for name, prof in profile["graphs"].items():
         top = ", ".join(f"{o['op']} {100 * o['share']:.0f} %" for o in prof["ops"][:3])
-        log(f"  {name:<14} kernel time {prof['kernel_ms_per_call']:.2f} ms/call: {top}")
+        amx = f"; AMX kernels {100 * prof['amx_share']:.0f} % of it" if "amx_share" in prof else ""
+        log(f"  {name:<14} kernel time {prof['kernel_ms_per_call']:.2f} ms/call: {top}{amx}")
 
     # -- end to end
     with monitor.section("end to end", log):
-        end_to_end, file_runs, live_runs = _end_to_end(options, folder, manifest, precisions, T, plans, log)
+        end_to_end, file_runs, live_runs = _end_to_end(options, folder, manifest, engine_precisions, T, plans, log)
     for r in live_runs:
-        key = f"live {r.precision} {r.pose_mode}"
+        key = f"live {'' if r.engine == 'ort' else r.engine + ' '}{r.precision} {r.pose_mode}"
         if r.frame_to_pose:
             samples[f"frame→pose {key}"] = r.frame_to_pose.samples_ms
         if r.frame_to_action:
             samples[f"frame→action {key}"] = r.frame_to_action.samples_ms
-    end_to_end["file"] = [_run_entry(r, timings, T) for r in file_runs]
-    end_to_end["live"] = [_run_entry(r, timings, T) for r in live_runs]
+    k = manifest.stream.segment_length
+    end_to_end["file"] = [_run_entry(r, timings, T, k) for r in file_runs]
+    end_to_end["live"] = [_run_entry(r, timings, T, k) for r in live_runs]
 
     # -- PyTorch baselines
     reference = None
@@ -335,7 +344,17 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
         log(f"  whole window: {reference.whole_window.median_ms:.1f} ms per update; "
             f"eager streaming: {reference.streaming_update_ms:.1f} ms per update")
     baselines = _baselines(reference, timings, file_runs, manifest, T, options.engine_micro_batch,
-                           "checkpoint " + str(options.checkpoint) if options.checkpoint else "random init of the bundle's config")
+                           "checkpoint " + str(options.checkpoint) if options.checkpoint else "random init of the bundle's config",
+                           engine_precisions)
+
+    # -- MediaPipe Hands as a peer (optional: only where mediapipe is importable)
+    from .peers import mediapipe_hands
+
+    with tempfile.TemporaryDirectory(prefix="fhtp-bench-peer-") as tmp:
+        clip_info, clip_path = _clip(options.clip, manifest, min(plans.clip_seconds, 5.0), Path(tmp))
+        peers = {"mediapipe_hands": mediapipe_hands(clip_path, T, quick=options.quick)}
+    if peers["mediapipe_hands"].get("skipped"):
+        skipped.append(f"MediaPipe Hands peer row: {peers['mediapipe_hands']['skipped']}")
 
     # -- scaling
     if torch_ok:
@@ -353,7 +372,8 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
         "run": {"tool": "fhtp-bench", "version": REPORT_VERSION, "mode": "quick" if options.quick else "full",
                 "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "command": options.command},
         "machine": {**machine, "quiet_wait": quiet},
-        "settings": {"threads": options.threads_list, "main_threads": T, "micro_batch": options.micro_batch,
+        "settings": {"engines": list(options.engines), "engine_precisions": engine_precisions,
+                     "threads": options.threads_list, "main_threads": T, "micro_batch": options.micro_batch,
                      "engine_micro_batch": options.engine_micro_batch, "precisions": precisions,
                      "spinning": options.spinning, "ort": ort,
                      "timing": {k: v.__dict__ for k, v in plans.__dict__.items() if isinstance(v, TimingPlan)}},
@@ -372,6 +392,8 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
         "profile": profile,
         "end_to_end": end_to_end,
         "baselines": baselines,
+        "peers": peers,
+        "agreement": _agreement_section(manifest, engine_precisions),
         "scaling": scaling,
         "skipped": skipped,
     }
@@ -386,28 +408,64 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
     return report
 
 
-def _end_to_end(options: BenchOptions, folder: Path, manifest: Manifest, precisions: list[str], T: int,
-                plans: Plans, log: Callable[[str], None]) -> tuple[dict, list[EngineRun], list[EngineRun]]:
-    """File runs (throughput, nothing dropped) and live 30 fps runs of every precision, plus
-    a live run in sliding pose mode of the fastest precision; each in a fresh process."""
+def engine_precision_plan(engines: tuple[str, ...], precisions: list[str]) -> dict[str, list[str]]:
+    """The precisions timed per engine: ORT at the bundle's (or the chosen) precisions,
+    OpenVINO at the same plus bf16 (its inference precision on the FP32 graphs)."""
+    plan = {}
+    for engine in engines:
+        if engine == "ort":
+            plan["ort"] = list(precisions)
+        else:
+            plan[engine] = [p for p in ("fp32", "bf16", "int8") if p in precisions or (p == "bf16" and "fp32" in precisions)]
+    return plan
+
+
+def _agreement_section(manifest: Manifest, engine_precisions: dict[str, list[str]]) -> dict:
+    """Per engine and precision: the agreement with FP32 the export recorded and whether the
+    runtime would refuse it (the benchmark runs it regardless, with --allow-low-agreement)."""
+    from fhtp.runtime.agreement import engine_agreement, precision_refusal
+
+    out = {}
+    for engine, chosen in engine_precisions.items():
+        for precision in chosen:
+            if precision == "fp32":
+                continue
+            figures = engine_agreement(manifest, engine, precision) or {}
+            out[f"{engine} {precision}"] = {
+                "figures": {k: figures.get(k) for k in ("action_agreement", "hand_type_agreement", "object_agreement",
+                                                        "joints_mean_diff_mm", "precision_used") if k in figures},
+                "refused_at_run_time": precision_refusal(manifest, engine, precision)}
+    return out
+
+
+def _end_to_end(options: BenchOptions, folder: Path, manifest: Manifest, engine_precisions: dict[str, list[str]],
+                T: int, plans: Plans, log: Callable[[str], None]) -> tuple[dict, list[EngineRun], list[EngineRun]]:
+    """Per engine: file runs (throughput, nothing dropped) and live 30 fps runs of every
+    precision, plus a live run in sliding pose mode of its fastest precision; each in a
+    fresh process. OpenVINO's file run of a precision starts with an empty compile cache
+    (first start) and its live run reuses it (cached start)."""
     file_runs: list[EngineRun] = []
     live_runs: list[EngineRun] = []
     with tempfile.TemporaryDirectory(prefix="fhtp-bench-clip-") as tmp:
         clip, clip_path = _clip(options.clip, manifest, plans.clip_seconds, Path(tmp))
-        plan = [(p, "segment", False, options.engine_micro_batch) for p in precisions]
-        plan += [(p, "segment", True, options.engine_micro_batch) for p in precisions]
-        plan.append((precisions[-1], "sliding", True, 1))  # int8 where the bundle has it
-        for precision, pose_mode, live, micro_batch in plan:
-            try:
-                run = run_engine(folder, clip_path, precision=precision, threads=T, micro_batch=micro_batch,
-                                 pose_mode=pose_mode, live=live, fps=LIVE_FPS if live else None)
-            except EngineRunError as e:
-                raise BenchError(str(e)) from None
-            _log_run(run, log)
-            (live_runs if live else file_runs).append(run)
+        for engine, precisions in engine_precisions.items():
+            plan = [(p, "segment", False, options.engine_micro_batch) for p in precisions]
+            plan += [(p, "segment", True, options.engine_micro_batch) for p in precisions]
+            plan.append((precisions[-1], "sliding", True, 1))  # int8 where the bundle has it
+            for precision, pose_mode, live, micro_batch in plan:
+                cache = Path(tmp) / f"cache-{engine}-{precision}" if engine == "openvino" else None
+                try:
+                    run = run_engine(folder, clip_path, precision=precision, threads=T, micro_batch=micro_batch,
+                                     pose_mode=pose_mode, live=live, fps=LIVE_FPS if live else None, engine=engine,
+                                     cache_dir=cache, allow_low_agreement=True)
+                except EngineRunError as e:
+                    raise BenchError(str(e)) from None
+                _log_run(run, log)
+                (live_runs if live else file_runs).append(run)
     runs = file_runs + live_runs
     summary = {"clip": clip,
-               "cold_start": [{"precision": r.precision, "run": _run_name(r), **r.cold_start} for r in runs],
+               "cold_start": [{"engine": r.engine, "precision": r.precision, "run": _run_name(r),
+                               "compile_cache": r.compile_cache, **r.cold_start} for r in runs],
                "torch_imported_by_engine": any(r.torch_imported for r in runs)}
     return summary, file_runs, live_runs
 
@@ -445,14 +503,16 @@ def _run_name(r: EngineRun) -> str:
 
 def _log_run(r: EngineRun, log: Callable[[str], None]) -> None:
     kind = f"live {r.fps:.0f} fps" if r.live else "file"
-    log(f"  engine {r.precision} {kind} {r.pose_mode}: {r.sampled_fps:.1f} sampled fps, dropped "
+    cache = f", compile cache {r.compile_cache}" if r.compile_cache else ""
+    log(f"  {r.engine} {r.precision} {kind} {r.pose_mode}{cache}: {r.sampled_fps:.1f} sampled fps, dropped "
         f"{r.frames['dropped']}/{r.frames['sampled']}, CPU {r.cpu_percent:.0f} % of a core, "
         f"peak RSS {r.peak_rss_mb:.0f} MB, first result {r.cold_start['first_result']} s")
 
 
-def _timing(timings: list[GraphTiming], graph: str, precision: str, threads: int, batch: int = 1) -> GraphTiming | None:
-    return next((t for t in timings if (t.graph, t.precision, t.threads, t.batch) == (graph, precision, threads, batch)),
-                None)
+def _timing(timings: list[GraphTiming], graph: str, precision: str, threads: int, batch: int = 1,
+            engine: str = "ort") -> GraphTiming | None:
+    return next((t for t in timings
+                 if (t.engine, t.graph, t.precision, t.threads, t.batch) == (engine, graph, precision, threads, batch)), None)
 
 
 def _graph_entry(t: GraphTiming, cost: dict, limits: dict, quantized: dict) -> dict:
@@ -462,7 +522,11 @@ def _graph_entry(t: GraphTiming, cost: dict, limits: dict, quantized: dict) -> d
     if not c:
         return d
     is_int8 = bool(quantized.get((t.graph, t.precision)))
-    key = ("int8_conv" if t.graph == "encoder" else "int8") if is_int8 else "fp32"
+    if t.engine == "openvino" and (t.precision == "bf16" or is_int8):
+        # OpenVINO's own kernel of that precision and kind: conv for the encoder, matmul for the rest
+        key = f"openvino_{'int8' if is_int8 else 'bf16'}_{'conv' if t.graph == 'encoder' else 'matmul'}"
+    else:
+        key = ("int8_conv" if t.graph == "encoder" else "int8") if is_int8 else "fp32"
     achieved = c["flops"] * t.batch / (t.latency.median_ms / 1e3) / 1e9
     d["gflop_per_call"] = round(c["flops"] * t.batch / 1e9, 4)
     d["achieved_gops"] = round(achieved, 2)
@@ -476,16 +540,31 @@ def _graph_entry(t: GraphTiming, cost: dict, limits: dict, quantized: dict) -> d
     return d
 
 
-def _run_entry(r: EngineRun, timings: list[GraphTiming], threads: int) -> dict:
+def _run_entry(r: EngineRun, timings: list[GraphTiming], threads: int, k: int = 0) -> dict:
     d = r.to_dict()
     if r.live:
         d.pop("update_ms", None)  # paced by the source, not a cost
         return d
-    enc = _timing(timings, "encoder", r.precision, threads, r.micro_batch)
+    enc = _timing(timings, "encoder", r.precision, threads, r.micro_batch, r.engine)
     if enc is not None:
         bound = 1e3 * r.micro_batch / enc.latency.median_ms
         d["encoder_bound_fps"] = round(bound, 2)
         d["bound_share"] = round(r.sampled_fps / bound, 4)
+    # The bound of the whole pipeline: inference (encoder per frame + the transformers once per
+    # k frames, per-graph medians) or decoding (the reader thread's time per sampled frame),
+    # whichever is lower; the target is a share of that, with the bound named.
+    loc = _timing(timings, "local", r.precision, threads, 1, r.engine)
+    glo = _timing(timings, "global", r.precision, threads, 1, r.engine)
+    decode = (r.summary.get("latency_ms", {}).get("decode") or {}).get("p50_ms")
+    if enc is not None and loc is not None and glo is not None and k:
+        per_frame = enc.latency.median_ms / r.micro_batch + (loc.latency.median_ms + glo.latency.median_ms) / k
+        bounds = {"inference": 1e3 / per_frame}
+        if decode:
+            bounds["decode"] = 1e3 / decode
+        name = min(bounds, key=bounds.get)
+        d["pipeline_bound"] = {"fps": round(bounds[name], 2), "bound_by": name,
+                               **{f"{n}_fps": round(v, 2) for n, v in bounds.items()}}
+        d["pipeline_bound_share"] = round(r.sampled_fps / bounds[name], 4)
     # The same bound from the engine's own encoder calls in this run (same window of machine
     # load, decode thread running beside it): separates pipeline overhead from noise.
     in_run = (r.summary.get("latency_ms", {}).get("encoder") or {}).get("p50_ms")
@@ -495,17 +574,18 @@ def _run_entry(r: EngineRun, timings: list[GraphTiming], threads: int) -> dict:
     return d
 
 
-def _graphs_update_ms(timings: list[GraphTiming], precision: str, threads: int, k: int, micro_batch: int) -> float | None:
-    enc = _timing(timings, "encoder", precision, threads, micro_batch)
-    loc = _timing(timings, "local", precision, threads)
-    glo = _timing(timings, "global", precision, threads)
+def _graphs_update_ms(timings: list[GraphTiming], precision: str, threads: int, k: int, micro_batch: int,
+                      engine: str = "ort") -> float | None:
+    enc = _timing(timings, "encoder", precision, threads, micro_batch, engine)
+    loc = _timing(timings, "local", precision, threads, 1, engine)
+    glo = _timing(timings, "global", precision, threads, 1, engine)
     if not (enc and loc and glo):
         return None
     return k / micro_batch * enc.latency.median_ms + loc.latency.median_ms + glo.latency.median_ms
 
 
 def _baselines(reference, timings, file_runs: list[EngineRun], manifest: Manifest, T: int, micro_batch: int,
-               weights: str) -> dict:
+               weights: str, engine_precisions: dict[str, list[str]] | None = None) -> dict:
     k = manifest.stream.segment_length
     rows = []
     whole = reference.whole_window.median_ms if reference else None
@@ -513,14 +593,18 @@ def _baselines(reference, timings, file_runs: list[EngineRun], manifest: Manifes
         rows.append({"pipeline": "PyTorch eager, whole window per update (K frames + both transformers)",
                      "update_ms": whole})
         rows.append({"pipeline": "PyTorch eager, streaming with the engine's caching", "update_ms": reference.streaming_update_ms})
-    for p in manifest.precisions:
-        ms = _graphs_update_ms(timings, p, T, k, micro_batch)
-        if ms is not None:
-            rows.append({"pipeline": f"ORT graphs {p.upper()} (k encoder calls + local + global, medians)", "update_ms": ms})
+    for engine, precisions in (engine_precisions or {"ort": list(manifest.precisions)}).items():
+        label = ENGINE_LABELS[engine]
+        for p in precisions:
+            ms = _graphs_update_ms(timings, p, T, k, micro_batch, engine)
+            if ms is not None:
+                rows.append({"pipeline": f"{label} graphs {p.upper()} (k encoder calls + local + global, medians)",
+                             "update_ms": ms, "engine": engine, "precision": p})
     for r in file_runs:
         if r.update_ms is not None:
-            rows.append({"pipeline": f"engine end to end {r.precision.upper()} (file run: wall ÷ updates, decode included)",
-                         "update_ms": r.update_ms})
+            who = "" if r.engine == "ort" else f"{ENGINE_LABELS[r.engine]} "
+            rows.append({"pipeline": f"engine end to end {who}{r.precision.upper()} (file run: wall ÷ updates, decode "
+                                     f"included)", "update_ms": r.update_ms, "engine": r.engine, "precision": r.precision})
     for row in rows:
         row["update_ms"] = round(row["update_ms"], 3)
         if whole:
@@ -575,7 +659,8 @@ def targets(report: dict, T: int) -> list[dict]:
     """The issue's targets, each with what was measured, whether it was met, and a note
     on what dominates (from the profile, stage shares and cold-start split)."""
     out = []
-    by = {(g["graph"], g["precision"], g["threads"], g["batch"]): g for g in report["graphs"]}
+    by = {(g["graph"], g["precision"], g["threads"], g["batch"]): g for g in report["graphs"] if g.get("engine") == "ort"}
+    ort_file = [r for r in report["end_to_end"]["file"] if r.get("engine", "ort") == "ort"]
     for precision, wanted in (("fp32", 0.85), ("int8", 0.60)):
         g = by.get(("encoder", precision, T, 1))
         if g is None:
@@ -591,7 +676,7 @@ def targets(report: dict, T: int) -> list[dict]:
                            f"{g.get('limit_kernel')}){extra}",
                            None if share is None else share >= wanted, share,
                            _graph_note(report, "encoder", precision, g["median_ms"])))
-    for r in report["end_to_end"]["file"]:
+    for r in ort_file:
         share = r.get("bound_share")
         out.append(_target(f"engine {r['precision'].upper()} sampled-frame throughput vs the encoder-only bound",
                            ">= 90 %", "–" if share is None else
@@ -603,14 +688,15 @@ def targets(report: dict, T: int) -> list[dict]:
     gains = "; ".join(f"{k.split(' (')[0].replace('_', ' ')} {v:.1f}x" for k, v in
                       report["baselines"].get("gains", {}).items() if v)
     for row in report["baselines"]["ratios"]:
-        if row["pipeline"].startswith("engine end to end") and row.get("speedup_vs_whole_window") is not None:
+        if row["pipeline"].startswith("engine end to end") and row.get("engine", "ort") == "ort" \
+                and row.get("speedup_vs_whole_window") is not None:
             s = row["speedup_vs_whole_window"]
             out.append(_target(f"cost per action update vs the whole-window PyTorch reference "
                                f"({row['pipeline'].split('(')[0].strip()})", ">= 25x lower",
                                f"{s:.1f}x lower ({row['update_ms']:.0f} ms vs "
                                f"{report['baselines']['ratios'][0]['update_ms']:.0f} ms)", s >= 25, s,
                                f"gains: {gains}" if gains else ""))
-    for r in report["end_to_end"]["file"]:
+    for r in ort_file:
         limit = 250 if r["precision"] == "fp32" else 150
         out.append(_target(f"peak RSS {r['precision'].upper()} (engine process)", f"<= {limit} MB",
                            f"{r['peak_rss_mb']:.0f} MB", r["peak_rss_mb"] <= limit, r["peak_rss_mb"],
@@ -618,7 +704,7 @@ def targets(report: dict, T: int) -> list[dict]:
                            + f"graph files {report['bundle']['graph_mb'].get(r['precision'], 0):.0f} MB on disk"))
     sliding = next((c for c in report["end_to_end"]["cold_start"] if "sliding" in c["run"]), None)
     for c in report["end_to_end"]["cold_start"]:
-        if not c["run"].startswith("file"):
+        if not c["run"].startswith("file") or c.get("engine", "ort") != "ort":
             continue
         v = c.get("first_result")
         note = "" if v is None else (
@@ -630,9 +716,75 @@ def targets(report: dict, T: int) -> list[dict]:
         out.append(_target(f"first result after process start ({c['precision'].upper()}, file, segment mode)",
                            "<= 1.5 s", "–" if v is None else f"{v:.2f} s", None if v is None else v <= 1.5, v, note))
     for r in report["end_to_end"]["live"]:
-        if r["precision"] == "int8" and r["pose_mode"] == "segment":
+        if r["precision"] == "int8" and r["pose_mode"] == "segment" and r.get("engine", "ort") == "ort":
             load = r["cpu_load_of_machine"]
             out.append(_target(f"30 fps source at spacing {report['bundle']['spacing']}, INT8: CPU load", "< 40 %",
                                f"{100 * load:.0f} % of the machine, dropped {r['frames']['dropped']} frames",
                                load < 0.4, load, f"{r['sampled_fps']:.1f} sampled frames/s processed"))
+    out += openvino_targets(report, T)
+    return out
+
+
+def openvino_targets(report: dict, T: int) -> list[dict]:
+    """Issue 14's targets for the OpenVINO engine (empty when it was not measured)."""
+    out = []
+    ov = {(g["graph"], g["precision"]): g for g in report["graphs"]
+          if g.get("engine") == "openvino" and g["threads"] == T and g["batch"] == 1}
+    if not ov:
+        return out
+    ort = {(g["graph"], g["precision"]): g for g in report["graphs"]
+           if g.get("engine") == "ort" and g["threads"] == T and g["batch"] == 1}
+    prof = report.get("profile", {}).get("graphs", {})
+    for precision, limit in (("int8", 4.0), ("bf16", 7.0)):
+        g = ov.get(("encoder", precision))
+        if g is None:
+            continue
+        p = prof.get(f"openvino encoder_{precision}") or {}
+        kernels = ", ".join(f"{k['kernel']} {100 * k['share']:.0f} %" for k in p.get("kernels", [])[:3])
+        slow = "; ".join(f"{x['op']} ({x['kernel']}) {x['ms_per_call']:.2f} ms" for x in p.get("slowest_not_amx", [])[:2])
+        base = ort.get(("encoder", "fp32"))
+        note = (f"OpenVINO counters: {p['kernel_ms_per_call']:.1f} ms of layer time, AMX kernels "
+                f"{100 * p['amx_share']:.0f} %: {kernels}" + (f"; not on AMX: {slow}" if slow else "")) if p else ""
+        if g.get("share_of_limit") is not None:
+            note += f"; {100 * g['share_of_limit']:.0f} % of {g['limit_kernel']}"
+        if base:
+            note += f"; ORT FP32 {base['median_ms']:.1f} ms in the same rounds"
+        out.append(_target(f"OpenVINO encoder {precision.upper()} per frame ({T} threads, batch 1, median)",
+                           f"<= {limit:.1f} ms", f"{g['median_ms']:.2f} ms (p95 {g['p95_ms']:.2f})",
+                           g["median_ms"] <= limit, g["median_ms"], note))
+    for r in report["end_to_end"]["file"]:
+        if r.get("engine") != "openvino" or not r.get("pipeline_bound"):
+            continue
+        b = r["pipeline_bound"]
+        share = r["pipeline_bound_share"]
+        out.append(_target(f"engine OpenVINO {r['precision'].upper()} file throughput vs min(inference, decode) bound",
+                           ">= 90 %", f"{100 * share:.0f} % ({r['sampled_fps']:.1f} of {b['fps']:.1f} fps, bound by "
+                           f"{b['bound_by']}: inference {b.get('inference_fps', 0):.1f}, decode "
+                           f"{b.get('decode_fps', 0):.1f} fps)", share >= 0.9, share, _shares_note(r)))
+    for row in report["baselines"]["ratios"]:
+        if row.get("engine") == "openvino" and row.get("precision") == "int8" \
+                and row["pipeline"].startswith("engine end to end") and row.get("speedup_vs_whole_window"):
+            s = row["speedup_vs_whole_window"]
+            out.append(_target("cost per action update vs the whole-window PyTorch reference (OpenVINO INT8, end to end)",
+                               ">= 100x lower", f"{s:.1f}x lower ({row['update_ms']:.0f} ms vs "
+                               f"{report['baselines']['ratios'][0]['update_ms']:.0f} ms)", s >= 100, s))
+    for name, a in report.get("agreement", {}).items():
+        if not name.startswith("openvino"):
+            continue
+        f = a["figures"]
+        if "action_agreement" not in f:
+            out.append(_target(f"agreement with FP32 ORT ({name})", "recorded at export", "not measured", False, None,
+                               a.get("refused_at_run_time") or ""))
+            continue
+        measured = (f"action {100 * f['action_agreement']:.1f} %, hand type "
+                    f"{100 * (f.get('hand_type_agreement') or 1):.1f} %, joints {f['joints_mean_diff_mm']:.2f} mm")
+        wanted = ">= 99 %, >= 99 %, <= 1 mm" if "bf16" in name else "as ORT INT8 (2 points, 1 mm margin)"
+        out.append(_target(f"agreement with FP32 ORT ({name})", wanted, measured, a["refused_at_run_time"] is None, None,
+                           a["refused_at_run_time"] or "within the bound the runtime enforces"))
+    for r in report["end_to_end"]["live"]:
+        if r.get("engine") == "openvino" and r["precision"] == "int8" and r["pose_mode"] == "segment":
+            load = r["cpu_load_of_machine"]
+            out.append(_target(f"30 fps source at spacing {report['bundle']['spacing']}, OpenVINO INT8: CPU load",
+                               "<= 15 %", f"{100 * load:.0f} % of the machine, dropped {r['frames']['dropped']} frames",
+                               load <= 0.15, load, f"{r['sampled_fps']:.1f} sampled frames/s processed"))
     return out

@@ -58,6 +58,30 @@ class Latency:
         return d
 
 
+def time_interleaved(fns: list[Callable[[], object]], plan: TimingPlan, seed: int = 0) -> list[Latency]:
+    """Time several callables in rounds: each round calls every one once, in a fresh random
+    order, so machine load (another job, a thermal step) falls on all of them alike. Warm-up
+    as in time_calls; then at least plan.min_runs rounds and until the kept calls of the
+    slowest callable add up to plan.min_time_s (at most plan.max_runs rounds)."""
+    for fn in fns:
+        for _ in range(plan.warmup):
+            fn()
+    rng = np.random.default_rng(seed)
+    samples: list[list[float]] = [[] for _ in fns]
+    order = list(range(len(fns)))
+    while True:
+        rng.shuffle(order)
+        for i in order:
+            t0 = time.perf_counter()
+            fns[i]()
+            samples[i].append((time.perf_counter() - t0) * 1e3)
+        rounds = len(samples[0])
+        slowest_s = max(sum(s) for s in samples) / 1e3
+        if rounds >= plan.max_runs or (rounds >= plan.min_runs and slowest_s >= plan.min_time_s):
+            break
+    return [Latency.from_samples(s) for s in samples]
+
+
 def time_calls(fn: Callable[[], object], plan: TimingPlan) -> Latency:
     """Call fn() plan.warmup times, then at least plan.min_runs times and until
     plan.min_time_s of kept calls (at most plan.max_runs). Each call is timed alone

@@ -16,7 +16,7 @@ from fhtp.benchmarks.cost import costs_from_manifest
 from fhtp.benchmarks.endtoend import stage_shares
 from fhtp.benchmarks.peak import KernelResult, PeakRun, peak_section
 from fhtp.benchmarks.timing import Latency, TimingPlan, time_calls
-from runtime_support import tiny_bundle
+from runtime_support import needs_openvino, tiny_bundle
 
 SECTIONS = ("run", "machine", "settings", "bundle", "load", "limits", "cost", "graphs", "profile", "end_to_end", "baselines",
             "scaling", "targets", "skipped", "files")
@@ -247,3 +247,66 @@ def test_the_limit_keeps_the_faster_of_two_measurements_of_each_kernel():
     second = PeakRun([kernel("ort_matmul", "fp32", 150.0), kernel("ort_qlinearconv3x3", "int8", 500.0)], [])
     limits = peak_section(first.best_with(second), {"avx512f": True, "avx512_vnni": True}, 2)["limits"]["2"]
     assert limits["fp32"]["gops"] == 150.0 and limits["int8_conv"]["gops"] == 900.0
+
+
+# ---------------------------------------------------------------------- engines side by side
+def test_an_unknown_engine_is_one_line_naming_the_option(tmp_path, bundle):
+    result = CliRunner().invoke(main, ["--model", str(bundle), "--out", str(tmp_path), "--engines", "ort,tensorrt"])
+    assert result.exit_code == 2
+    assert "--engines" in result.output and "ort, openvino" in result.output
+
+
+def test_openvino_runs_bf16_beside_the_bundles_precisions():
+    from fhtp.benchmarks.suite import engine_precision_plan
+
+    assert engine_precision_plan(("ort", "openvino"), ["fp32", "int8"]) == {"ort": ["fp32", "int8"],
+                                                                            "openvino": ["fp32", "bf16", "int8"]}
+    assert engine_precision_plan(("openvino",), ["fp32"]) == {"openvino": ["fp32", "bf16"]}
+
+
+@needs_openvino
+def test_the_per_graph_table_times_both_engines_in_the_same_rounds(bundle):
+    from fhtp.benchmarks.graphs import bench_graphs
+    from fhtp.runtime.bundle import load_manifest
+
+    timings = bench_graphs(bundle, load_manifest(bundle), [], [1], 1, TimingPlan(1, 3, 3, 0.0), log=lambda m: None,
+                           engine_precisions={"ort": ["fp32"], "openvino": ["bf16", "int8"]})
+    seen = {(t.engine, t.precision, t.graph) for t in timings}
+    assert seen == {(e, p, g) for e, p in (("ort", "fp32"), ("openvino", "bf16"), ("openvino", "int8"))
+                    for g in ("encoder", "local", "global")}
+    assert {t.latency.n for t in timings} == {3}  # one call each per round
+    ov = [t.to_dict()["session"] for t in timings if t.engine == "openvino"]
+    assert all(s["engine"] == "openvino" and s["intra_op_threads"] == 1 and s["inference_precision"] for s in ov)
+
+
+@needs_openvino
+def test_openvino_profile_names_the_kernel_of_every_layer(bundle):
+    from fhtp.benchmarks.profile import openvino_profile
+    from fhtp.runtime.bundle import load_manifest
+
+    prof = openvino_profile(bundle, load_manifest(bundle), "encoder", "int8", 1, 2)
+    assert positive(prof["kernel_ms_per_call"]) and 0.0 <= prof["amx_share"] <= 1.0
+    assert prof["kernels"] and all(k["kernel"] and k["ms_per_call"] >= 0 for k in prof["kernels"])
+    assert prof["ops"][0]["share"] > 0 and prof["ops"][0]["op"]
+
+
+@needs_openvino
+def test_openvino_limit_kernels_report_throughput_and_the_kernel_openvino_ran():
+    import numpy as np
+
+    from fhtp.benchmarks.peak import _openvino_kernels, _time_openvino
+
+    kernels = _openvino_kernels(128, 32, 14, np.random.default_rng(0))
+    assert {k[0] for k in kernels} == {"openvino_matmul_bf16", "openvino_conv3x3_bf16", "openvino_matmul_int8",
+                                       "openvino_conv3x3_int8"}
+    for name, precision, shape, ops, model, feed, ov_precision in kernels:
+        r = _time_openvino(name, precision, shape, ops, model, feed, ov_precision, 1, TimingPlan(1, 3, 3, 0.0))
+        assert positive(r.peak_gops) and r.path.startswith("OpenVINO ")
+
+
+def test_without_mediapipe_the_peer_row_says_why(monkeypatch, tmp_path):
+    from fhtp.benchmarks.peers import mediapipe_hands
+
+    monkeypatch.setitem(sys.modules, "mediapipe", None)  # import mediapipe -> ImportError
+    assert mediapipe_hands(tmp_path / "clip.mp4", 2) == {
+        "skipped": "mediapipe is not installed (pip install mediapipe to add the peer row)"}

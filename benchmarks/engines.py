@@ -1,0 +1,164 @@
+"""ONNX Runtime and OpenVINO side by side on one bundle, short enough for a loaded machine:
+the figures behind the README's engine table.
+
+    python -m fhtp.benchmarks.engines --model BUNDLE [--threads 2] [--rounds 40] [--clip-seconds 8] [--out FILE.json]
+
+In one process, every graph at every engine and precision (ORT fp32/int8, OpenVINO
+fp32/bf16/int8; batch 1) is timed in interleaved rounds (fhtp.benchmarks.timing.
+time_interleaved), so load from other jobs falls on all alike; medians and p95 are
+reported. OpenVINO's per-layer counters say which layers ran on AMX. Then the engine end
+to end, each run in a fresh process (fhtp.benchmarks.endtoend): a 960x540 file at
+spacing 2 (sampled fps against min(inference bound, decode bound)), OpenVINO's first and
+cached start, a live 30 fps INT8 run (CPU load), peak RSS; the PyTorch whole-window
+update for the per-update ratio (with torch), and MediaPipe Hands where importable.
+The same pieces make up `fhtp-bench --engines ort,openvino`; this runs only them.
+"""
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import click
+
+from fhtp.runtime.bundle import BundleError, load_manifest
+from fhtp.runtime.errors import FhtpCommand, FhtpError
+from fhtp.runtime.sessions import OPENVINO_EXTRA, openvino_missing
+
+from .endtoend import render_clip, run_engine, stage_shares
+from .graphs import bench_graphs
+from .machine import describe_machine
+from .peers import mediapipe_hands
+from .profile import openvino_profile
+from .timing import TimingPlan
+
+PLAN = [("ort", "fp32"), ("ort", "int8"), ("openvino", "fp32"), ("openvino", "bf16"), ("openvino", "int8")]
+
+
+def _load_average() -> list[float]:
+    import os
+
+    return [round(x, 2) for x in os.getloadavg()]
+
+
+def measure(bundle: Path, threads: int, rounds: int, clip_seconds: float, log=print) -> dict:
+    manifest = load_manifest(bundle)
+    has_int8 = "int8" in manifest.precisions
+    plan = [(e, p) for e, p in PLAN if p != "int8" or has_int8]
+    engine_precisions: dict[str, list[str]] = {}
+    for e, p in plan:
+        engine_precisions.setdefault(e, []).append(p)
+    result = {"bundle": str(bundle), "preset": manifest.config.get("preset"), "threads": threads,
+              "machine": {**describe_machine(), "date": time.strftime("%Y-%m-%d %H:%M"),
+                          "load_average_at_start": _load_average()}}
+    log(f"per graph: {len(plan)} engine/precision pairs x 3 graphs, interleaved, {rounds} rounds")
+    timings = bench_graphs(bundle, manifest, [], [threads], 1, TimingPlan(3, rounds, rounds, 0.0), log=log,
+                           engine_precisions=engine_precisions)
+    result["graphs"] = [t.to_dict() for t in timings]
+    result["load_average_after_graphs"] = _load_average()
+    result["openvino_profile"] = {f"{g}_{p}": openvino_profile(bundle, manifest, g, p, threads, 10)
+                                  for p in engine_precisions["openvino"] for g in ("encoder", "local", "global")}
+    k, W, H = manifest.stream.segment_length, manifest.input.width, manifest.input.height
+    runs = []
+    with tempfile.TemporaryDirectory(prefix="fhtp-engines-") as tmp:
+        clip = render_clip(Path(tmp) / "clip.mp4", 2 * W, 2 * H, 30.0, clip_seconds)
+        for engine, precision in plan:
+            cache = Path(tmp) / f"cache-{precision}" if engine == "openvino" else None
+            starts = ("empty", "warm") if engine == "openvino" else ("",)
+            for start in starts:  # OpenVINO: the first start compiles, the second loads the cache
+                r = run_engine(bundle, clip, precision=precision, threads=threads, engine=engine, cache_dir=cache,
+                               allow_low_agreement=True)
+                runs.append(_run_record(r, "file", timings, k, threads))
+                log(f"  {engine} {precision} file{' cache ' + start if start else ''}: {r.sampled_fps:.1f} sampled fps, "
+                    f"first result {r.cold_start['first_result']} s, peak RSS {r.peak_rss_mb:.0f} MB")
+        for engine, precision in [("ort", "int8"), ("openvino", "int8"), ("openvino", "bf16")]:
+            if precision == "int8" and not has_int8:
+                continue
+            r = run_engine(bundle, clip, precision=precision, threads=threads, engine=engine, live=True, fps=30.0,
+                           cache_dir=Path(tmp) / f"cache-{precision}" if engine == "openvino" else None,
+                           allow_low_agreement=True)
+            runs.append(_run_record(r, "live", timings, k, threads))
+            log(f"  {engine} {precision} live 30 fps: CPU {r.cpu_percent / r.cores:.0f} % of the machine, "
+                f"dropped {r.frames['dropped']}")
+        result["mediapipe_hands"] = mediapipe_hands(clip, threads)
+    result["end_to_end"] = runs
+    result["clip"] = {"width": 2 * W, "height": 2 * H, "fps": 30.0, "seconds": clip_seconds, "spacing":
+                      manifest.stream.spacing}
+    result["pytorch_whole_window"] = _whole_window(manifest, threads)
+    result["load_average_at_end"] = _load_average()
+    return result
+
+
+def _run_record(r, kind: str, timings, k: int, threads: int) -> dict:
+    d = {"engine": r.engine, "precision": r.precision, "kind": kind, "compile_cache": r.compile_cache,
+         "sampled_fps": round(r.sampled_fps, 2), "frames": r.frames, "peak_rss_mb": round(r.peak_rss_mb, 1),
+         "cpu_of_machine": round(r.cpu_percent / 100 / r.cores, 3), "cold_start_s": r.cold_start,
+         "update_ms": None if r.update_ms is None else round(r.update_ms, 2),
+         "stage_shares": {s: round(v, 3) for s, v in stage_shares(r.summary["latency_ms"], r.wall_s).items()},
+         "latency_ms": {s: r.summary["latency_ms"].get(s) for s in ("decode", "encoder", "local", "global")}}
+    med = {t.graph: t.latency.median_ms for t in timings if t.engine == r.engine and t.precision == r.precision}
+    decode = (r.summary["latency_ms"].get("decode") or {}).get("p50_ms")
+    if len(med) == 3:
+        bounds = {"inference": 1e3 / (med["encoder"] + (med["local"] + med["global"]) / k)}
+        if decode:
+            bounds["decode"] = 1e3 / decode
+        name = min(bounds, key=bounds.get)
+        d["bounds_fps"] = {n: round(v, 1) for n, v in bounds.items()}
+        d["bound_by"], d["bound_share"] = name, round(r.sampled_fps / bounds[name], 3)
+    return d
+
+
+def _whole_window(manifest, threads: int) -> dict:
+    """PyTorch eager re-running the whole window per action update (3 calls; needs torch)."""
+    try:
+        import torch
+
+        from .reference import reference_model
+    except ImportError:
+        return {"skipped": "torch is not installed"}
+    from .timing import time_calls
+
+    model = reference_model(manifest.config)
+    torch.set_num_threads(threads)
+    K, W, H = manifest.stream.clip_length, manifest.input.width, manifest.input.height
+    clip = torch.randint(0, 256, (1, K, H, W, 3), dtype=torch.uint8)
+    valid = torch.ones(1, K, dtype=torch.bool)
+    intrinsics = torch.eye(3).unsqueeze(0)
+    with torch.no_grad():
+        lat = time_calls(lambda: model(clip, valid, intrinsics), TimingPlan(1, 3, 3, 0.0))
+    return {"median_ms": round(lat.median_ms, 1), "min_ms": round(lat.min_ms, 1), "n": lat.n}
+
+
+def markdown(result: dict) -> str:
+    g = {(r["engine"], r["precision"], r["graph"]): r for r in result["graphs"]}
+    cols = [(e, p) for e, p in PLAN if (e, p, "encoder") in g]
+    head = ["graph"] + [f"{'ORT' if e == 'ort' else 'OpenVINO'} {p}" for e, p in cols]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for graph in ("encoder", "local", "global"):
+        lines.append("| " + graph + " | " + " | ".join(
+            f"{g[(e, p, graph)]['median_ms']:.1f} / {g[(e, p, graph)]['p95_ms']:.1f}" for e, p in cols) + " |")
+    return "\n".join(lines)
+
+
+@click.command("fhtp-bench-engines", cls=FhtpCommand)
+@click.option("--model", "bundle", type=click.Path(path_type=Path, file_okay=False), required=True)
+@click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True)
+@click.option("--rounds", type=click.IntRange(min=5), default=40, show_default=True)
+@click.option("--clip-seconds", type=click.FloatRange(min=2), default=8.0, show_default=True)
+@click.option("--out", type=click.Path(path_type=Path, dir_okay=False), default=None, help="Write the figures as JSON here.")
+def main(bundle: Path, threads: int, rounds: int, clip_seconds: float, out: Path | None) -> None:
+    """Time a bundle on ONNX Runtime and OpenVINO side by side; print the per-graph table (median / p95 ms)."""
+    if (missing := openvino_missing()):
+        raise click.UsageError(f"{missing}; install the extra: {OPENVINO_EXTRA}")
+    try:
+        result = measure(bundle, threads, rounds, clip_seconds, log=lambda m: click.echo(m, err=True))
+    except BundleError as e:
+        raise FhtpError(str(e)) from None
+    click.echo(markdown(result))
+    if out is not None:
+        out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()

@@ -10,9 +10,10 @@ Bounds:
   bf16 (OpenVINO's inference precision on the FP32 graphs): action and hand-type argmax
       agreement >= 99 %, joints mean shift <= 1 mm (object agreement >= 99 % too).
   int8 on OpenVINO: the INT8 graphs are ORT's own; they must agree with FP32 as well as
-      ORT runs them does, within INT8_MARGIN (argmax agreement at most 2 points lower, joints
-      shift at most 1 mm more). ORT INT8 itself is the reference: its figures are recorded
-      and it is offered as exported, as before.
+      ORT runs them does, within INT8_MARGIN (argmax agreement at most 2 points lower, or one
+      decision of the sample where that is more: 1 of 19 action updates is 5.3 points;
+      joints shift at most 1 mm more). ORT INT8 itself is the reference: its figures are
+      recorded and it is offered as exported, as before.
   fp32 needs no figure: it is the bundle's own precision, checked by the export's parity.
 """
 from __future__ import annotations
@@ -23,6 +24,7 @@ BF16_BOUNDS = {"action_agreement": 0.99, "hand_type_agreement": 0.99, "object_ag
                "joints_mean_diff_mm": 1.0}
 INT8_MARGIN = {"action_agreement": 0.02, "hand_type_agreement": 0.02, "object_agreement": 0.02,
                "joints_mean_diff_mm": 1.0}
+_COUNTS = {"action_agreement": "action_updates", "hand_type_agreement": "frames", "object_agreement": "frames"}
 _NAMES = {"action_agreement": "action", "hand_type_agreement": "hand type", "object_agreement": "object",
           "joints_mean_diff_mm": "joints mean shift"}
 
@@ -37,7 +39,11 @@ def agreement_bounds(manifest: Manifest, engine: str, precision: str) -> dict[st
         for key, margin in INT8_MARGIN.items():
             if key in reference:
                 value = float(reference[key])
-                bounds[key] = value + margin if key.endswith("_mm") else max(0.0, value - margin)
+                if key.endswith("_mm"):
+                    bounds[key] = value + margin
+                else:  # a flip of one decision is the resolution of an agreement figure
+                    count = reference.get(_COUNTS[key]) or 0
+                    bounds[key] = max(0.0, value - max(margin, 1.0 / count if count else 0.0))
         return bounds
     return None
 
@@ -50,9 +56,9 @@ def agreement_misses(figures: dict, bounds: dict[str, float]) -> list[str]:
             continue
         value = float(figures[key])
         if key.endswith("_mm"):
-            if value > bound:
+            if value > bound + 1e-9:
                 misses.append(f"{_NAMES[key]} {value:.2f} mm > {bound:.2f} mm")
-        elif value < bound:
+        elif value < bound - 1e-9:  # 17/19 against 18/19 - 1/19 must not fail on rounding
             misses.append(f"{_NAMES[key]} {100 * value:.1f} % < {100 * bound:.1f} %")
     return misses
 

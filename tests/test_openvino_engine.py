@@ -164,6 +164,16 @@ def test_openvino_int8_is_held_to_what_onnx_runtime_int8_reaches(bundle):
     assert precision_refusal(with_agreement(manifest, "int8", action_agreement=ort_action - 0.01), "openvino", "int8") is None
 
 
+def test_one_decision_of_a_small_sample_is_within_the_int8_margin(bundle):
+    """19 action updates: ORT INT8 agrees on 18, so OpenVINO may agree on 17 (one decision), not 16."""
+    manifest = load_manifest(bundle[0])
+    manifest = dataclasses.replace(manifest, quantization={**manifest.quantization, "agreement": {
+        **manifest.quantization["agreement"], "action_agreement": 18 / 19, "action_updates": 19}})
+    assert precision_refusal(with_agreement(manifest, "int8", action_agreement=17 / 19), "openvino", "int8") is None
+    refused = precision_refusal(with_agreement(manifest, "int8", action_agreement=16 / 19), "openvino", "int8")
+    assert refused == "OpenVINO int8 agreement with FP32 is below its bound (action 84.2 % < 89.5 %)"
+
+
 @needs_openvino
 def test_allow_low_agreement_runs_it_and_says_so(bundle, tmp_path):
     folder, _ = bundle

@@ -27,7 +27,7 @@ demo:
 	rm -rf $(DEMO_VENV)
 	$(PYTHON) -m venv $(DEMO_VENV)
 	$(DEMO_VENV)/bin/python -m pip install -q .
-	$(DEMO_VENV)/bin/fhtp-run --out runs/demo --video runs/demo/demo.mp4
+	$(DEMO_VENV)/bin/fhtp-run --out runs/demo --video runs/demo/demo.mp4 --overwrite
 
 # `make demo-model`: rebuild the shipped demo model and sample clip exactly (about an hour on
 # 2 cores: generation ~17 min, training ~40 min (16 epochs, twice the tiny preset's 8),

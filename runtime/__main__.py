@@ -1,4 +1,4 @@
 """`python -m fhtp.runtime` is `fhtp-run`."""
-from .cli import main
+from .launch import main
 
 main()

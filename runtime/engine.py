@@ -27,24 +27,27 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from .bundle import ENCODER, GLOBAL, LOCAL, BundleError, Manifest, graph_file, load_manifest
+from .agreement import precision_refusal
+from .bundle import ENCODER, GLOBAL, LOCAL, BundleError, Manifest, load_manifest
+from .errors import FhtpError
 from .geometry import FrameGeometry, Intrinsics, IntrinsicsSpec, intrinsics_from_dict
-from .graphs import GraphRunner, ThreadSettings
+from .graphs import open_graph
 from .reader import FrameReader, FrameSlot
+from .sessions import GRAPH_PRECISION, SessionError, SessionSettings, check_precision
 from .results import (RESULTS_SCHEMA, RESULTS_VERSION, ActionResult, FrameResult, HandResult, Prediction, Result,
                       top_predictions)
-from .skeleton import JOINT_NAMES, JOINTS_PER_HAND, hand_names
 from .smoothing import ActionSmoother
 from .sources import Source, open_source
 from .stats import LatencyStats, Stopwatch, peak_rss_mb, process_age_s, rss_mb
 from .window import SlidingWindow
 
 POSE_MODES = ("segment", "sliding")
+DEFAULT_STALL_TIMEOUT_S = 30.0
 SUMMARY_SCHEMA = "fhtp-summary"
 SUMMARY_VERSION = 1
 
 
-class EngineError(RuntimeError):
+class EngineError(FhtpError, RuntimeError):
     """A setting the engine cannot honour (unknown precision, pose mode ...); one line."""
 
 
@@ -52,8 +55,14 @@ class EngineError(RuntimeError):
 class EngineOptions:
     """How the engine runs a bundle.
 
-    precision: "fp32" or "int8" (the bundle must hold that precision).
-    intra_op_threads: ORT threads per graph (0 = one per core); spinning: ORT busy-wait.
+    engine: "ort" (ONNX Runtime, the default) or "openvino" (the optional extra).
+    precision: "fp32", "int8" (the bundle must hold INT8 graphs) or, on OpenVINO, "bf16"
+    (its inference-precision hint on the FP32 graphs). bf16 and OpenVINO's int8 run only
+    where the agreement with FP32 measured at export meets its bound (runtime/agreement.py),
+    unless allow_low_agreement.
+    intra_op_threads: threads per graph (0 = one per core); spinning: ORT busy-wait.
+    latency_hint, compile_cache, cache_dir: OpenVINO's PERFORMANCE_HINT and compiled-model
+    cache (see SessionSettings).
     micro_batch: sampled frames per encoder call (1 = lowest latency).
     pose_mode: "segment" (local graph every k frames) or "sliding" (every frame, last k).
     smoothing_alpha / smoothing_margin: the smoothed action label (see ActionSmoother).
@@ -61,8 +70,13 @@ class EngineOptions:
     """
 
     precision: str = "fp32"
+    engine: str = "ort"
     intra_op_threads: int = 0
     spinning: bool = False
+    latency_hint: str = "LATENCY"
+    compile_cache: bool = True
+    cache_dir: str | None = None
+    allow_low_agreement: bool = False
     micro_batch: int = 1
     pose_mode: str = "segment"
     smoothing_alpha: float = 0.5
@@ -76,7 +90,19 @@ class EngineOptions:
             raise EngineError(f"micro-batch {self.micro_batch}: must be at least 1")
         if self.intra_op_threads < 0:
             raise EngineError(f"threads {self.intra_op_threads}: must be >= 0 (0 = one per core)")
+        try:
+            self.session_settings().check()
+            check_precision(self.engine, self.precision)
+        except SessionError as e:
+            error = EngineError(str(e))
+            error.exit_code = e.exit_code  # a precision the engine lacks is bad usage (2)
+            raise error from None
         return self
+
+    def session_settings(self) -> SessionSettings:
+        return SessionSettings(engine=self.engine, intra_op_threads=self.intra_op_threads, spinning=self.spinning,
+                               latency_hint=self.latency_hint, compile_cache=self.compile_cache,
+                               cache_dir=self.cache_dir)
 
 
 @dataclass
@@ -99,30 +125,30 @@ class StageStats:
 
 
 class Engine:
-    """A loaded, verified bundle with one ORT session per graph."""
+    """A loaded, verified bundle with one graph runner per graph (on ORT or OpenVINO)."""
 
     def __init__(self, folder: str | Path, manifest: Manifest, options: EngineOptions):
         self.folder = Path(folder)
         self.manifest = manifest
         self.options = options.check()
-        self.threads = ThreadSettings(options.intra_op_threads, options.spinning)
-        if options.precision not in manifest.precisions:
-            have = ", ".join(manifest.precisions)
-            raise BundleError(f"{self.folder}: bundle has no {options.precision} graphs (it has {have})")
-        dims = manifest.dims
-        self.k, self.K = int(manifest.stream["segment_length"]), int(manifest.stream["clip_length"])
-        self.spacing = int(manifest.stream["spacing"])
-        self.input_size = (int(manifest.input["width"]), int(manifest.input["height"]))
-        self.color_order = manifest.input.get("color_order", "RGB")
-        self.C, self.D = int(dims["C"]), int(dims["D"])
+        self.settings = options.session_settings()
+        manifest.require_precision(GRAPH_PRECISION[options.precision], self.folder)
+        refusal = precision_refusal(manifest, options.engine, options.precision)
+        self.agreement_note = refusal
+        if refusal and not options.allow_low_agreement:
+            raise EngineError(f"{self.folder}: {refusal}; pass --allow-low-agreement to run it anyway")
+        # The manifest's facts, validated when it was loaded (bundle.py).
+        self.k, self.K = manifest.stream.segment_length, manifest.stream.clip_length
+        self.spacing = manifest.stream.spacing
+        self.input_size = manifest.input.size
+        self.color_order = manifest.input.color_order
+        self.C, self.D = manifest.feature_width, manifest.token_width
         self.labels = manifest.labels
-        self.hands = tuple(manifest.hands.get("hand_names") or hand_names(int(manifest.hands["num_hands"])))
-        typed = manifest.hands.get("typed_hands")
-        n_typed = int(dims.get("Hn", len(self.hands))) if not isinstance(typed, list) else len(typed)
-        self.typed_hands = tuple(typed) if isinstance(typed, list) else self.hands[len(self.hands) - n_typed:]
+        self.hands = manifest.hands.hand_names
+        self.typed_hands = manifest.hands.typed_hands
 
         def runner(spec, free):
-            return GraphRunner(spec, self.folder / graph_file(spec.name, options.precision), manifest, self.threads, free)
+            return open_graph(spec, self.folder, manifest, self.settings, options.precision, free)
 
         self.encoder = runner(ENCODER, {"N": options.micro_batch})
         self.local = runner(LOCAL, {"B": 1})
@@ -132,9 +158,11 @@ class Engine:
     @classmethod
     def load(cls, folder: str | Path, options: EngineOptions | None = None) -> "Engine":
         """Load and verify a bundle folder (BundleError with a one-line message if it is
-        missing a graph, has a bad or other-version manifest, or a file fails its hash)."""
-        options = options or EngineOptions()
-        return cls(folder, load_manifest(folder, verify=options.verify), options)
+        missing a graph of its precision, has a bad, invalid or other-version manifest, a
+        manifest that differs from the graphs' embedded copies, or a file that fails its hash)."""
+        options = (options or EngineOptions()).check()
+        return cls(folder, load_manifest(folder, verify=options.verify, precision=GRAPH_PRECISION[options.precision]),
+                   options)
 
     def _warm_up(self) -> None:
         """One run of each graph on zeros: catches graphs that do not fit the manifest's
@@ -161,8 +189,21 @@ class Engine:
                 "preset": self.manifest.config.get("preset"), "input": {"width": self.input_size[0],
                 "height": self.input_size[1], "color_order": self.color_order},
                 "text_table": self.manifest.text_table.get("source") if self.manifest.text_table else None,
-                "threads": self.threads.to_dict(), "micro_batch": self.options.micro_batch,
+                "engine": self.engine_facts(), "micro_batch": self.options.micro_batch,
                 "pose_mode": self.options.pose_mode}
+
+    @property
+    def precision_used(self) -> str:
+        """The precision the graphs actually ran at (bf16 asked on a CPU without bf16: fp32)."""
+        used = {g.facts()["precision_used"] for g in (self.encoder, self.local, self.global_)}
+        return used.pop() if len(used) == 1 else "mixed: " + ", ".join(sorted(used))
+
+    def engine_facts(self) -> dict:
+        """The engine, its settings, the precision asked and used, and per graph what the engine
+        reported (OpenVINO: inference precision, compile cache hit, compile time)."""
+        return {**self.settings.to_dict(), "precision": self.options.precision, "precision_used": self.precision_used,
+                "agreement_below_bound": self.agreement_note,
+                "graphs": {g.spec.name: g.facts() for g in (self.encoder, self.local, self.global_)}}
 
     def default_intrinsics(self) -> Intrinsics:
         return intrinsics_from_dict(self.manifest.default_intrinsics, f"{self.folder}/manifest.json default_intrinsics")
@@ -176,14 +217,18 @@ class Engine:
 
     def run(self, source: str | int | Source, *, intrinsics: IntrinsicsSpec | Intrinsics | None = None,
             realtime: bool = False, fps: float | None = None, queue_size: int = 4, display_width: int | None = None,
-            max_frames: int | None = None, log: Callable[[str], None] | None = None) -> "Run":
+            max_frames: int | None = None, log: Callable[[str], None] | None = None,
+            stall_timeout_s: float | None = DEFAULT_STALL_TIMEOUT_S) -> "Run":
         """Stream a source (what `open_source` accepts, or an open Source) through the
         engine with decoding in its own thread. realtime: treat a file as a live source
-        paced at `fps` (default: its own rate) that drops frames when inference falls
-        behind. display_width: keep a copy of every sampled frame at most this wide for
-        drawing (`Run.display(frame_index)`). Iterate the returned Run for results."""
+        paced at its own frame rate that drops frames when inference falls behind. fps:
+        the rate of an image sequence or of a live source; a video file keeps its own
+        (EngineError). display_width: keep a copy of every sampled frame at most this wide
+        for drawing (`Run.display(frame_index)`). stall_timeout_s: a live source that
+        delivers no frame for this long has stalled (status "stalled"; None: wait forever).
+        Iterate the returned Run, once, for results."""
         return Run(self, source, intrinsics=intrinsics, realtime=realtime, fps=fps, queue_size=queue_size,
-                   display_width=display_width, max_frames=max_frames, log=log)
+                   display_width=display_width, max_frames=max_frames, log=log, stall_timeout_s=stall_timeout_s)
 
 
 class Stream:
@@ -209,7 +254,7 @@ class Stream:
         self._window_meta: list = [None] * e.k  # sliding mode: meta by slot count % k
         self._ring = SlidingWindow(e.K, e.D)
         self._newest: tuple | None = None  # meta of the newest frame in the ring
-        self._smoother = ActionSmoother(len(e.labels["actions"]), e.options.smoothing_alpha, e.options.smoothing_margin)
+        self._smoother = ActionSmoother(len(e.labels.actions), e.options.smoothing_alpha, e.options.smoothing_margin)
         self.frames_processed = 0
         self.pose_results = 0
         self.action_updates = 0
@@ -322,7 +367,7 @@ class Stream:
         self.stats.global_.add((time.perf_counter() - t0) * 1e3)
         idx = self._ring.frame_indices()[self._ring.valid()]
         label, label_prob, changed = self._smoother.update(prob)
-        names = e.labels["actions"]
+        names = e.labels.actions
         newest_index, newest_timestamp, newest_t_in, _ = self._newest
         latency = (time.perf_counter() - newest_t_in) * 1e3
         self.stats.frame_to_action.add(latency)
@@ -340,10 +385,11 @@ class Stream:
         object_prob = out["object_prob"][0, pos].copy()
         ht_prob = out["hand_type_prob"][0, pos].copy() if "hand_type_prob" in out else None
         source_2d = geometry.to_source(joints2d)
-        hand_types = e.labels["hand_types"]
+        hand_types = e.labels.hand_types
         hands = []
+        per_hand = e.manifest.hands.joints_per_hand
         for h, name in enumerate(e.hands):
-            sl = slice(h * JOINTS_PER_HAND, (h + 1) * JOINTS_PER_HAND)
+            sl = slice(h * per_hand, (h + 1) * per_hand)
             hr = HandResult(name, source_2d[sl], joints3d[sl].copy())
             if ht_prob is not None and name in e.typed_hands:
                 top = top_predictions(ht_prob[e.typed_hands.index(name)], hand_types, 3)
@@ -353,7 +399,7 @@ class Stream:
         latency = (time.perf_counter() - t_in) * 1e3
         self.stats.frame_to_pose.add(latency)
         self.pose_results += 1
-        return FrameResult(frame_index, timestamp_s, hands, Prediction(e.labels["objects"][obj], float(object_prob[obj])),
+        return FrameResult(frame_index, timestamp_s, hands, Prediction(e.labels.objects[obj], float(object_prob[obj])),
                            latency, joints2d, object_prob, ht_prob, out["token"][0, pos].copy())
 
 
@@ -371,23 +417,36 @@ def resolve_intrinsics(engine: Engine, given: IntrinsicsSpec | Intrinsics | None
 
 
 class Run:
-    """One source streamed through an engine; iterate for results. Decoding runs in its
-    own thread (FrameReader); the results are produced in the iterating thread."""
+    """One source streamed through an engine; iterate for results, once. Decoding runs in
+    its own thread (FrameReader); the results are produced in the iterating thread.
+    `stop()` ends it early (from a signal handler or another thread) and still processes
+    the frames already sampled, the last partial segment included."""
 
     def __init__(self, engine: Engine, source: str | int | Source, *, intrinsics=None, realtime=False, fps=None,
-                 queue_size=4, display_width=None, max_frames=None, log=None):
+                 queue_size=4, display_width=None, max_frames=None, log=None,
+                 stall_timeout_s: float | None = DEFAULT_STALL_TIMEOUT_S):
         self.engine = engine
         self.log = log or (lambda message: None)
-        self.source = source if isinstance(source, Source) else open_source(source, fps=fps, warn=self.log)
+        opened = not isinstance(source, Source)
+        self.source = open_source(source, fps=fps, warn=self.log, stall_timeout_s=stall_timeout_s) if opened else source
         info = self.source.info
         self.realtime = realtime
-        self.reader = FrameReader(self.source, spacing=engine.spacing, input_size=engine.input_size,
-                                  color_order=engine.color_order, realtime=realtime, fps=fps, queue_size=queue_size,
-                                  consumer_slots=1, display_width=display_width, max_frames=max_frames)
+        try:
+            self.reader = FrameReader(self.source, spacing=engine.spacing, input_size=engine.input_size,
+                                      color_order=engine.color_order, realtime=realtime, fps=fps,
+                                      queue_size=queue_size, consumer_slots=1, display_width=display_width,
+                                      max_frames=max_frames, stall_timeout_s=stall_timeout_s)
+        except ValueError as e:  # fps given for a video file, or not a positive number
+            if opened:
+                self.source.close()
+            raise EngineError(str(e)) from None
         self.intrinsics_source, self.intrinsics_origin = resolve_intrinsics(engine, intrinsics, info.width, info.height)
         if self.intrinsics_origin != "given":
             self.log(f"intrinsics: {self.intrinsics_origin} (pass --intrinsics for your camera)")
-        self.intrinsics_input = self.reader.geometry.intrinsics_to_input(self.intrinsics_source)
+        # The local graph decodes pose with fx, cx and cy (square pixels): the header reports,
+        # and the graph gets, exactly that camera.
+        self.intrinsics_input = self.reader.geometry.intrinsics_to_input(self.intrinsics_source).square_pixels()
+        self.intrinsics_source = self.intrinsics_source.square_pixels()
         self.stream = engine.open_stream(self.intrinsics_input.matrix(), self.reader.geometry)
         self.stream.stats.decode = self.reader.decode_stats
         # Sampled frames kept for drawing until their results arrive: a segment's worth
@@ -400,6 +459,7 @@ class Run:
         self._display_index = [-1] * self._display_keep
         self._pushed = 0
         self.status = "not started"
+        self.stopped_as: str | None = None  # the status `stop` asked for
         self.problem: str | None = None
         self.watch: Stopwatch | None = None
         self.rss_start_mb = rss_mb()
@@ -418,8 +478,8 @@ class Run:
                 "geometry": {"crop": list(self.reader.geometry.crop), "input_size": list(e.input_size)},
                 "intrinsics": {"source": self.intrinsics_source.to_dict(), "input": self.intrinsics_input.to_dict(),
                                "origin": self.intrinsics_origin},
-                "joint_names": list(JOINT_NAMES), "hands": list(e.hands), "typed_hands": list(e.typed_hands),
-                "labels": e.labels}
+                "joint_names": list(e.manifest.hands.joint_names), "hands": list(e.hands), "typed_hands": list(e.typed_hands),
+                "labels": e.labels.to_dict()}
 
     def display(self, frame_index: int) -> np.ndarray | None:
         """The drawing copy (BGR) of a sampled frame whose results were just produced."""
@@ -434,12 +494,27 @@ class Run:
         self.close()
 
     def close(self) -> None:
-        self.reader.stop()
-        self.source.close()
+        self.reader.stop(join_timeout_s=0.5 if self.reader.stalled else 5.0)
+        if not self.reader.alive:  # a decode thread stuck in a stalled read keeps its capture until exit
+            self.source.close()
+
+    def stop(self, status: str = "interrupted") -> None:
+        """End the run early; safe from a signal handler or another thread. Reading stops at
+        once; the frames already sampled are still processed (the last partial segment with
+        `valid` marking its frames, one more action update) and the iteration ends with
+        `status`."""
+        self.stopped_as = status
+        self.reader.stop(join_timeout_s=None)
 
     def __iter__(self) -> Iterator[Result]:
+        if self.status != "not started":
+            raise EngineError(f"this run of {self.source.info.name} has already been iterated (status {self.status}); "
+                              f"start another with engine.run(source)")
         self.watch = Stopwatch()
         self.status = "running"
+        return self._results()
+
+    def _results(self) -> Iterator[Result]:
         reader = self.reader.start()
         stream = self.stream
         try:
@@ -448,7 +523,8 @@ class Run:
                 yield from self._emit(results)
             yield from self._emit(stream.finish())
             self.problem = reader.problem
-            self.status = "truncated" if self.problem else "complete"
+            self.status = self.stopped_as or ("stalled" if reader.stalled else
+                                              "truncated" if self.problem else "complete")
         except GeneratorExit:
             self.status = "stopped"
             raise
@@ -504,4 +580,4 @@ class Run:
                 "settings": {"spacing": self.engine.spacing, "queue_size": r.queue_size,
                              "micro_batch": self.engine.options.micro_batch,
                              "pose_mode": self.engine.options.pose_mode, "precision": self.engine.options.precision,
-                             **self.engine.threads.to_dict()}}
+                             "precision_used": self.engine.precision_used, **self.engine.settings.to_dict()}}

@@ -16,8 +16,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .errors import FhtpError
 
-class IntrinsicsError(ValueError):
+
+class IntrinsicsError(FhtpError, ValueError):
     """Intrinsics text or file that does not parse; the message names it."""
 
 
@@ -41,12 +43,22 @@ class Intrinsics:
     def cropped(self, x0: int, y0: int, width: int, height: int) -> "Intrinsics":
         return Intrinsics(self.fx, self.fy, self.cx - x0, self.cy - y0, int(width), int(height))
 
+    def square_pixels(self) -> "Intrinsics":
+        """The camera as the model uses it: fx for both axes (pose decoding reads fx, cx, cy)."""
+        return Intrinsics(self.fx, self.fx, self.cx, self.cy, self.width, self.height)
+
     def matrix(self) -> np.ndarray:
         """(3, 3) float32 K."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float32)
 
     def to_dict(self) -> dict:
         return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy, "width": self.width, "height": self.height}
+
+
+# Beyond these no real camera lies: a larger value is a typo (or an attempt to overflow).
+MAX_FOCAL_PX = 1e6
+MAX_PRINCIPAL_PX = 1e6
+MAX_SIZE_PX = 100_000
 
 
 def _check_intrinsics(values: dict, source: str) -> dict:
@@ -56,10 +68,15 @@ def _check_intrinsics(values: dict, source: str) -> dict:
             raise IntrinsicsError(f"{source}: {key} must be a finite number, got {v!r}")
     if values["fx"] <= 0 or values["fy"] <= 0:
         raise IntrinsicsError(f"{source}: focal lengths must be positive (fx={values['fx']}, fy={values['fy']})")
+    for key, limit in (("fx", MAX_FOCAL_PX), ("fy", MAX_FOCAL_PX), ("cx", MAX_PRINCIPAL_PX), ("cy", MAX_PRINCIPAL_PX)):
+        if abs(values[key]) > limit:
+            raise IntrinsicsError(f"{source}: {key}={values[key]:g} pixels is out of range (at most {limit:g})")
     for key in ("width", "height"):
         v = values.get(key)
-        if v is not None and (not isinstance(v, (int, float)) or isinstance(v, bool) or v < 1 or v != int(v)):
-            raise IntrinsicsError(f"{source}: {key} must be a positive whole number of pixels, got {v!r}")
+        if v is not None and (not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v)
+                              or v < 1 or v != int(v) or v > MAX_SIZE_PX):
+            raise IntrinsicsError(f"{source}: {key} must be a positive whole number of pixels (at most "
+                                  f"{MAX_SIZE_PX}), got {v!r}")
     return values
 
 

@@ -8,9 +8,12 @@ allocation) and queued. The queue holds at most `queue_size` frames:
   * live sources (camera, stream, or a file with realtime=True): the oldest queued frame
     is dropped and counted, so latency never grows.
 realtime=True also paces a file at its frame rate, as a camera would deliver it.
+A live source that delivers no frame for `stall_timeout_s` has stalled: reading ends
+with `stalled` set and a problem that says so.
 """
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
@@ -19,8 +22,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from .geometry import FrameGeometry, display_size
-from .sources import DEFAULT_FPS, Source, SourceError
+from .sources import DEFAULT_FPS, Source, SourceError, SourceInfo
 from .stats import LatencyStats
+
+
+def fps_applies(info: SourceInfo) -> bool:
+    """Whether a frame rate may be given for a source: image sequences, cameras, streams and
+    files that report none. A video file's own rate is the truth of its timestamps."""
+    return info.kind != "video" or info.fps is None
 
 
 @dataclass
@@ -42,9 +51,15 @@ class FrameReader:
 
     def __init__(self, source: Source, *, spacing: int, input_size: tuple[int, int], color_order: str = "RGB",
                  live: bool | None = None, realtime: bool = False, fps: float | None = None, queue_size: int = 4,
-                 consumer_slots: int = 1, display_width: int | None = None, max_frames: int | None = None):
+                 consumer_slots: int = 1, display_width: int | None = None, max_frames: int | None = None,
+                 stall_timeout_s: float | None = None):
         if spacing < 1:
             raise ValueError("spacing must be at least 1")
+        for name, value in (("fps", fps), ("stall_timeout_s", stall_timeout_s)):
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+        if fps is not None and not fps_applies(source.info):
+            raise ValueError(f"{source.info.name}: a video file keeps its own frame rate ({source.info.fps:g} fps)")
         self.source = source
         self.spacing = spacing
         self.input_size = input_size
@@ -54,6 +69,8 @@ class FrameReader:
         self.fps = fps or source.info.fps or DEFAULT_FPS
         self.queue_size = max(1, queue_size)
         self.max_frames = max_frames
+        self.stall_timeout_s = stall_timeout_s if self.live and not realtime else None  # a paced file cannot stall
+        self.stalled = False
         info = source.info
         self.geometry = FrameGeometry.plan(info.width, info.height, *input_size)
         self.display_size = display_size(info.width, info.height, display_width) if display_width else None
@@ -72,7 +89,7 @@ class FrameReader:
         self._thread = threading.Thread(target=self._run, name="fhtp-decode", daemon=True)
         self._geometries = {(info.width, info.height): self.geometry}
         self.frames_read = 0  # grabbed from the source
-        self.frames_sampled = 0  # every spacing-th frame
+        self.frames_sampled = 0  # every spacing-th frame, counted as it is queued for inference
         self.frames_dropped = 0  # sampled, then dropped because inference was behind (live only)
         self.problem: str | None = None  # why reading stopped early (truncation, decode error)
         self.decode_stats = LatencyStats()  # grab + retrieve + preprocess of a sampled frame
@@ -85,11 +102,15 @@ class FrameReader:
         return self
 
     def get(self, timeout: float | None = None) -> FrameSlot | None:
-        """The next sampled frame, or None at the end of the source (or after stop())."""
+        """The next sampled frame, or None at the end of the source, once stop() was called
+        and the queue is empty, or after waiting `timeout` seconds for one."""
+        deadline = None if timeout is None else time.monotonic() + timeout
         with self._cond:
-            while not self._ready and not self._done:
-                if not self._cond.wait(timeout):
+            while not self._ready and not self._done and not self._stop:
+                remaining = None if deadline is None else deadline - time.monotonic()
+                if remaining is not None and remaining <= 0:
                     return None
+                self._cond.wait(remaining)
             return self._ready.popleft() if self._ready else None
 
     def release(self, slot: FrameSlot) -> None:
@@ -98,19 +119,35 @@ class FrameReader:
             self._cond.notify_all()
 
     def __iter__(self):
+        """The sampled frames until the source ends, `stop` is called or a live source stalls."""
         while True:
-            slot = self.get()
+            slot = self.get(self.stall_timeout_s)
             if slot is None:
+                with self._cond:
+                    timed_out = not self._done and not self._stop
+                if timed_out:
+                    self._stalled()
+                    self.stop(join_timeout_s=0.5)  # the decode thread may be stuck in the source's read
                 return
             yield slot
 
-    def stop(self) -> None:
-        """Stop reading (safe from any thread); queued frames are discarded."""
+    def _stalled(self) -> None:
+        self.stalled = True
+        self.problem = f"{self.source.info.name}: no frame for {self.stall_timeout_s:g} s; the source stalled"
+
+    def stop(self, join_timeout_s: float | None = 5.0) -> None:
+        """Stop reading (safe from any thread, and from a signal handler with join_timeout_s=None:
+        no wait). Frames already queued are still handed out by `get`."""
         with self._cond:
             self._stop = True
             self._cond.notify_all()
-        if self._thread.is_alive() and threading.current_thread() is not self._thread:
-            self._thread.join(timeout=5.0)
+        if join_timeout_s is not None and self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=join_timeout_s)
+
+    @property
+    def alive(self) -> bool:
+        """The decode thread is still running (e.g. blocked in a stalled source's read)."""
+        return self._thread.is_alive()
 
     @property
     def queued(self) -> int:
@@ -149,12 +186,14 @@ class FrameReader:
                         time.sleep(delay)
                 t0 = time.perf_counter()
                 if not self.source.grab():
-                    self.problem = self.source.end_problem()
+                    if self.stall_timeout_s is not None and time.perf_counter() - t0 >= self.stall_timeout_s:
+                        self._stalled()  # the source's own read timeout: no data, not an end
+                    else:
+                        self.problem = self.source.end_problem()
                     break
                 self.frames_read += 1
                 arrived = due if self.realtime else t0
                 if index % self.spacing == 0:
-                    self.frames_sampled += 1
                     grab_s = time.perf_counter() - t0
                     slot = self._acquire()  # may wait for the consumer: not decode time
                     if slot is None:
@@ -172,7 +211,11 @@ class FrameReader:
                     slot.geometry = geometry
                     self.decode_stats.add((time.perf_counter() - t0) * 1e3)
                     with self._cond:
+                        if self._stop:  # the consumer has stopped taking frames: this one is not sampled
+                            self._free.append(slot)
+                            break
                         self._ready.append(slot)
+                        self.frames_sampled += 1
                         self._cond.notify_all()
                 index += 1
         except SourceError as e:

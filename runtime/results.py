@@ -26,15 +26,36 @@ produced; every line has "type":
 
 A frame line is written for every sampled frame that was processed; an action line after
 every local step (every k sampled frames, and once for a final partial segment).
+
+Precision: pixels (joints2d_px) to 0.01 px, metres (joints3d_m) to 0.0001 m (0.1 mm),
+probabilities to 0.0001, times ("t") to 0.1 ms, latencies to 1 us. Every line is strict
+JSON: a value that is not finite (a diverging model) is written as null, never NaN.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import math
+
 import numpy as np
 
 RESULTS_SCHEMA = "fhtp-results"
 RESULTS_VERSION = 1
+PIXEL_DECIMALS, METRE_DECIMALS, PROB_DECIMALS = 2, 4, 4
+
+
+def rounded(value: float, decimals: int) -> float | None:
+    """A float rounded to `decimals` (as the shortest decimal, not float32 noise), None if not finite."""
+    value = float(value)
+    return round(value, decimals) if math.isfinite(value) else None
+
+
+def rounded_list(array: np.ndarray, decimals: int) -> list:
+    """An array as nested lists of rounded floats; non-finite entries become None."""
+    a = np.round(np.asarray(array, dtype=np.float64), decimals)  # float64 first: 339.64, not 339.6400146484375
+    if np.isfinite(a).all():
+        return a.tolist()
+    return np.where(np.isfinite(a), a, None).tolist()
 
 
 @dataclass(frozen=True)
@@ -43,7 +64,7 @@ class Prediction:
     prob: float
 
     def to_json(self) -> dict:
-        return {"name": self.name, "prob": round(float(self.prob), 5)}
+        return {"name": self.name, "prob": rounded(self.prob, PROB_DECIMALS)}
 
 
 def top_predictions(prob: np.ndarray, names: list[str], n: int) -> list[Prediction]:
@@ -67,8 +88,8 @@ class HandResult:
     def to_json(self) -> dict:
         ht = None if self.hand_type is None else {**self.hand_type.to_json(),
                                                   "top3": [p.to_json() for p in self.hand_type_top3]}
-        return {"hand": self.hand, "joints2d_px": np.round(self.joints2d_px, 2).tolist(),
-                "joints3d_m": np.round(self.joints3d_m, 5).tolist(), "hand_type": ht}
+        return {"hand": self.hand, "joints2d_px": rounded_list(self.joints2d_px, PIXEL_DECIMALS),
+                "joints3d_m": rounded_list(self.joints3d_m, METRE_DECIMALS), "hand_type": ht}
 
 
 @dataclass
@@ -88,8 +109,8 @@ class FrameResult:
     token: np.ndarray
 
     def to_json(self) -> dict:
-        return {"type": "frame", "frame": self.frame_index, "t": round(self.timestamp_s, 4),
-                "latency_ms": round(self.latency_ms, 3), "object": self.object.to_json(),
+        return {"type": "frame", "frame": self.frame_index, "t": rounded(self.timestamp_s, 4),
+                "latency_ms": rounded(self.latency_ms, 3), "object": self.object.to_json(),
                 "hands": [h.to_json() for h in self.hands]}
 
 
@@ -109,8 +130,8 @@ class ActionResult:
     action_prob: np.ndarray
 
     def to_json(self) -> dict:
-        return {"type": "action", "frame": self.frame_index, "t": round(self.timestamp_s, 4),
-                "latency_ms": round(self.latency_ms, 3),
+        return {"type": "action", "frame": self.frame_index, "t": rounded(self.timestamp_s, 4),
+                "latency_ms": rounded(self.latency_ms, 3),
                 "window": {"first_frame": self.first_frame_index, "last_frame": self.frame_index,
                            "frames": self.window_frames},
                 "top5": [p.to_json() for p in self.top5],

@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .errors import FhtpError
 from .results import Result
 
 RESULTS_NAME = "results.jsonl"
@@ -17,7 +18,7 @@ SUMMARY_NAME = "summary.json"
 VIDEO_SUFFIXES = (".mp4", ".avi")  # mp4v and MJPG: both in every OpenCV build
 
 
-class OutputError(OSError):
+class OutputError(FhtpError, OSError):
     """An output location that cannot be written; the message names it."""
 
 
@@ -45,34 +46,78 @@ def check_writable_file(path: str | Path) -> Path:
     return path
 
 
+def _cannot_write(path: Path, error: OSError, what: str = "") -> OutputError:
+    return OutputError(f"{path}: cannot write{what} ({error.strerror or error})")
+
+
 class JsonlSink:
-    """One JSON object per line, flushed as written, so an interrupted run keeps every
-    line up to the interruption."""
+    """One strict-JSON object per line, each handed to the OS as it is written (no buffer),
+    so an interrupted run keeps every line up to the interruption. A failed write (disk
+    full, file too large) is undone to the last whole line and raises OutputError naming
+    the file: the lines already written stay valid."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        self._file = open(self.path, "w", encoding="utf-8")
+        try:
+            self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+        except OSError as e:
+            raise _cannot_write(self.path, e) from None
         self.lines = 0
+        self.bytes = 0
 
     def write(self, record: dict) -> None:
-        self._file.write(json.dumps(record, separators=(",", ":")) + "\n")
-        self._file.flush()
+        if self._fd is None:
+            raise OutputError(f"{self.path}: already closed")
+        line = (json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n").encode("utf-8")
+        data = memoryview(line)
+        try:
+            while data:
+                data = data[os.write(self._fd, data):]
+        except OSError as e:
+            self._drop_partial_line()
+            raise _cannot_write(self.path, e, f" after {self.lines} lines") from None
+        except BaseException:  # a second Ctrl-C between two parts of the line: never leave half of it
+            self._drop_partial_line()
+            raise
+        self.bytes += len(line)
         self.lines += 1
+
+    def _drop_partial_line(self) -> None:
+        try:
+            os.ftruncate(self._fd, self.bytes)
+            os.lseek(self._fd, self.bytes, os.SEEK_SET)
+        except OSError:  # not a regular file (a device): nothing to undo
+            pass
 
     def write_result(self, result: Result) -> None:
         self.write(result.to_json())
 
     def close(self) -> None:
-        if not self._file.closed:
-            self._file.close()
+        if self._fd is not None:
+            fd, self._fd = self._fd, None
+            try:
+                os.close(fd)
+            except OSError:  # every line was already handed over; a late error changes none of them
+                pass
 
 
 def write_summary(path: str | Path, summary: dict) -> Path:
-    """summary.json, written whole (temporary file, then rename)."""
+    """summary.json (strict JSON), written whole: a temporary file, then a rename, so the
+    file is either the new summary or absent. OutputError naming the file when it cannot
+    be written (nothing temporary is left behind)."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    tmp = path.with_name(f".{path.name}.partial")
+    text = json.dumps(summary, indent=2, allow_nan=False) + "\n"
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except OSError as e:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise _cannot_write(path, e) from None
     return path
 
 

@@ -18,12 +18,14 @@ from typing import Callable
 import cv2
 import numpy as np
 
+from .errors import FhtpError
+
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
 STREAM_SCHEMES = ("rtsp://", "rtsps://", "rtmp://", "http://", "https://", "udp://", "tcp://", "srt://")
 DEFAULT_FPS = 30.0
 
 
-class SourceError(RuntimeError):
+class SourceError(FhtpError, RuntimeError):
     """A source that cannot be opened or read; the message names it and says what is wrong."""
 
 
@@ -112,9 +114,16 @@ class CaptureSource(Source):
     """cv2.VideoCapture: files, cameras and streams. The first frame is read when opening,
     so a source that opens but yields nothing fails at once, naming itself."""
 
-    def __init__(self, target: str | int, name: str, kind: str, live: bool, warn=None):
+    def __init__(self, target: str | int, name: str, kind: str, live: bool, warn=None,
+                 read_timeout_s: float | None = None):
         super().__init__(warn)
-        self._cap = cv2.VideoCapture(target) if kind == "camera" else cv2.VideoCapture(target, cv2.CAP_FFMPEG)
+        if kind == "camera":
+            self._cap = cv2.VideoCapture(target)
+        elif read_timeout_s is not None:  # FFmpeg's own read timeout, so that a stalled stream returns
+            self._cap = cv2.VideoCapture(target, cv2.CAP_FFMPEG,
+                                         [cv2.CAP_PROP_READ_TIMEOUT_MSEC, max(1, int(read_timeout_s * 1000))])
+        else:
+            self._cap = cv2.VideoCapture(target, cv2.CAP_FFMPEG)
         if not self._cap.isOpened():
             self._cap.release()
             raise SourceError(_unopenable(name, kind))
@@ -203,20 +212,27 @@ class ImageSequenceSource(Source):
         return self._read(self._next - 1)
 
 
-def open_source(spec: str | int, *, fps: float | None = None, warn: Callable[[str], None] | None = None) -> Source:
+def open_source(spec: str | int, *, fps: float | None = None, warn: Callable[[str], None] | None = None,
+                stall_timeout_s: float | None = None) -> Source:
     """Open what the user named: a camera index ("0") or device path (/dev/video0), a
     stream URL (rtsp://, http://, ...), an image folder, a glob ("frames/*.png"), an
-    image file, or a video file. fps overrides the frame rate of image sequences (and of
-    sources that do not report one). Raises SourceError with a one-line message."""
+    image file, or a video file. A digit string that names an existing file or folder is
+    that path, not a camera (said on `warn`). fps overrides the frame rate of image
+    sequences (and of sources that do not report one). stall_timeout_s: how long a
+    stream's read may wait for data. Raises SourceError with a one-line message."""
     text = str(spec)
     if text.isdigit():
-        return CaptureSource(int(text), text, "camera", True, warn)
+        if not os.path.exists(text):
+            return CaptureSource(int(text), text, "camera", True, warn)
+        if warn is not None:
+            warn(f"{text}: a file or folder of that name exists: reading it, not camera {text} "
+                 f"(for the camera, pass /dev/video{text})")
     if text.startswith("/dev/video"):
         if not os.path.exists(text):
             raise SourceError(f"camera {text}: no such device")
         return CaptureSource(text, text, "camera", True, warn)
     if text.lower().startswith(STREAM_SCHEMES):
-        return CaptureSource(text, text, "stream", True, warn)
+        return CaptureSource(text, text, "stream", True, warn, read_timeout_s=stall_timeout_s)
     path = Path(text)
     if path.is_dir():
         paths = [str(p) for p in path.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()]

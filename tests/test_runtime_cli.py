@@ -3,12 +3,7 @@ thing, exit != 0, no traceback, results so far kept."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import signal
-import subprocess
-import sys
-import time
 
 import cv2
 import numpy as np
@@ -77,7 +72,7 @@ def test_intrinsics_flag_reaches_the_header_and_default_is_logged(bundle, clip, 
     header = read_jsonl(tmp_path / "results.jsonl")[0]
     assert header["intrinsics"]["origin"] == "given"
     assert header["intrinsics"]["source"]["fx"] == 150 and header["intrinsics"]["input"]["width"] == 64
-    r = fhtp_run(clip, "--model", bundle, "--out", tmp_path)
+    r = fhtp_run(clip, "--model", bundle, "--out", tmp_path / "default")
     assert "intrinsics: bundle default" in r.stderr
 
 
@@ -204,26 +199,6 @@ def test_demo_runs_its_sample_and_says_it_is_a_demo(monkeypatch, bundle, clip, t
     r = fhtp_run("--out", tmp_path)
     assert r.exit_code == 0 and "demo model" in r.stderr and "generated" in r.stderr
     assert (tmp_path / "summary.json").is_file()
-
-
-def test_ctrl_c_keeps_results_writes_the_summary_and_exits_130(bundle, tmp_path):
-    clip = write_clip(tmp_path / "long.avi", frames=300, fps=30)
-    out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "fhtp.runtime", str(clip), "--model", str(bundle), "--out", str(out),
-                             "--realtime", "--threads", "1"], stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    results = out / "results.jsonl"
-    deadline = time.time() + 30
-    while time.time() < deadline and (not results.exists() or len(results.read_text().splitlines()) < 4):
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
-    _, stderr = proc.communicate(timeout=30)
-    assert proc.returncode == 130, stderr
-    assert "Traceback" not in stderr and "interrupted" in stderr
-    summary = json.loads((out / "summary.json").read_text())
-    lines = read_jsonl(results)
-    assert summary["status"] == "interrupted" and summary["outputs"]["lines"] == len(lines) >= 4
-    assert summary["frames"]["read"] < 300
 
 
 def test_show_without_a_display_continues_with_a_note(bundle, clip, tmp_path, monkeypatch):

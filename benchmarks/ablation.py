@@ -25,6 +25,8 @@ from pathlib import Path
 import click
 import numpy as np
 
+from fhtp.runtime.errors import FhtpCommand
+
 
 @dataclass(frozen=True)
 class Setting:
@@ -136,7 +138,7 @@ def table_markdown(rows: list[dict], header: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-@click.command("fhtp-ablation", context_settings={"help_option_names": ["-h", "--help"]})
+@click.command("fhtp-ablation", cls=FhtpCommand)
 @click.option("--data", "data_kind", type=click.Choice(["fpha", "h2o", "synth"]), default="synth", show_default=True)
 @click.option("--root", required=True, type=click.Path(exists=True, file_okay=False), help="The benchmark (e.g. an fhtp-synth tree).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Where runs/, ablation.md and ablation.json go.")
@@ -158,8 +160,7 @@ def main(data_kind, root, out_dir, seeds, setting_keys, preset, overrides, epoch
     import torch
 
     torch.set_num_threads(threads)
-    from fhtp.models.config import ConfigError, preset_config
-    from fhtp.train.cli import user_errors
+    from fhtp.models.config import preset_config
     from fhtp.train.experiment import DataSpec, open_split, prepare_data
     from fhtp.train.optim import train_preset
 
@@ -181,23 +182,19 @@ def main(data_kind, root, out_dir, seeds, setting_keys, preset, overrides, epoch
         with open(out / "ablation.log", "a", encoding="utf-8") as f:
             f.write(line + "\n")
 
-    with user_errors():
-        try:
-            cfg = preset_config(preset).with_overrides(list(overrides))
-            tc = train_preset(preset).replace(epochs=epochs, lr_step_epochs=lr_step_epochs, batch_size=batch_size,
-                                              workers=workers)
-        except ConfigError as e:
-            raise click.ClickException(str(e)) from None
-        spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir)
-        prepared = prepare_data(spec, cfg, list(overrides), seed=0)
-        test_set = open_split(spec, "test", prepared.cfg, prepared.taxonomy, training=False)
-        log(f"ablation: {len(chosen)} settings x {len(seed_list)} seeds, {tc.epochs} epochs each "
-            f"(lr {tc.lr:g}, /{1 / tc.lr_gamma:g} at epoch {tc.lr_step_epochs}, batch {tc.batch_size}, "
-            f"{len(prepared.train_set)} training clips per epoch), "
-            f"{len(test_set)} test windows")
-        t0 = time.perf_counter()
-        results = [run_one(by_key[k], seed, prepared, test_set, spec, list(overrides), tc, out, log)
-                   for seed in seed_list for k in chosen]
+    cfg = preset_config(preset).with_overrides(list(overrides))
+    tc = train_preset(preset).replace(epochs=epochs, lr_step_epochs=lr_step_epochs, batch_size=batch_size,
+                                      workers=workers)
+    spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir)
+    prepared = prepare_data(spec, cfg, list(overrides), seed=0)
+    test_set = open_split(spec, "test", prepared.cfg, prepared.taxonomy, training=False)
+    log(f"ablation: {len(chosen)} settings x {len(seed_list)} seeds, {tc.epochs} epochs each "
+        f"(lr {tc.lr:g}, /{1 / tc.lr_gamma:g} at epoch {tc.lr_step_epochs}, batch {tc.batch_size}, "
+        f"{len(prepared.train_set)} training clips per epoch), "
+        f"{len(test_set)} test windows")
+    t0 = time.perf_counter()
+    results = [run_one(by_key[k], seed, prepared, test_set, spec, list(overrides), tc, out, log)
+               for seed in seed_list for k in chosen]
     rows = summarise(results)
     header = (f"Ablation (paper Table 3 shape) on `{root}` ({data_kind}), preset `{preset}`"
               f"{' with ' + ' '.join(overrides) if overrides else ''}: {tc.epochs} epochs per run "

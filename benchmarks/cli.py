@@ -8,14 +8,14 @@ reference and the machine's limit.
 from __future__ import annotations
 
 import shlex
-import sys
 from pathlib import Path
 
 import click
 
 from fhtp.runtime.bundle import PRECISIONS
+from fhtp.runtime.errors import FhtpCommand
 
-from .suite import BenchError, BenchOptions, run_benchmark
+from .suite import BenchOptions, run_benchmark
 
 
 def _command(ctx: click.Context) -> str:
@@ -61,7 +61,7 @@ def _writable_dir(path: Path) -> Path:
     return path
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.command("fhtp-bench", cls=FhtpCommand, interrupted="interrupted; no report written")
 @click.option("--model", "model", type=click.Path(path_type=Path), help="Bundle folder to benchmark.")
 @click.option("--preset", help="Export a random-init bundle of this preset (paper-fpha, paper-h2o, tiny) and benchmark it; needs torch.")
 @click.option("--checkpoint", type=click.Path(path_type=Path, dir_okay=False),
@@ -102,13 +102,7 @@ def main(model, preset, checkpoint, out, quick, threads, micro_batch, engine_mic
                            engines=engines, micro_batch=micro_batch, engine_micro_batch=engine_micro_batch,
                            precisions=tuple(precisions) or None, int8=int8, clip=clip, spinning=spinning, max_load=max_load,
                            wait_quiet_s=wait_quiet_s, command=_command(click.get_current_context()))
-    try:
-        run_benchmark(options, log=lambda line: click.echo(line, err=True))
-    except BenchError as e:
-        raise click.ClickException(str(e)) from None
-    except KeyboardInterrupt:
-        click.echo("fhtp-bench: interrupted; no report written", err=True)
-        sys.exit(130)
+    run_benchmark(options, log=lambda line: click.echo(line, err=True))
 
 
 if __name__ == "__main__":

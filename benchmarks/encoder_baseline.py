@@ -20,8 +20,8 @@ from pathlib import Path
 import click
 import numpy as np
 
-from fhtp.runtime.sessions import SessionSettings, ort_session
 from fhtp.runtime.errors import FhtpCommand, FhtpError
+from fhtp.runtime.sessions import SessionSettings, ort_session
 
 from .machine import describe_machine
 

@@ -20,11 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
+from fhtp.runtime.errors import FhtpError
+
 from .machine import usable_cores
 from .timing import Latency
 
 
-class EngineRunError(RuntimeError):
+class EngineRunError(FhtpError, RuntimeError):
     """The engine subprocess failed; the message carries its last stderr line."""
 
 

@@ -9,29 +9,20 @@ looking like a bundle.
 """
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import click
 
-from .errors import ExportError
+from fhtp.runtime.errors import FhtpCommand, FhtpError
+
 from .graphs import DEFAULT_EXPORTER, EXPORTERS
-
-
-def _user_errors() -> tuple[type[Exception], ...]:
-    from fhtp.models.checkpoint import CheckpointError
-    from fhtp.models.config import ConfigError
-    from fhtp.models.taxonomy import TaxonomyError
-    from fhtp.runtime.bundle import BundleError
-
-    return (ExportError, CheckpointError, ConfigError, TaxonomyError, BundleError)
 
 
 def _log(message: str) -> None:
     click.echo(message)
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.command("fhtp-export", cls=FhtpCommand, interrupted="interrupted; no bundle written")
 @click.argument("checkpoint", required=False, type=click.Path(path_type=Path, dir_okay=True))
 @click.option("--out", type=click.Path(path_type=Path), help="Bundle folder to write (must not exist unless --force).")
 @click.option("--force", is_flag=True, help="Replace an existing bundle at --out.")
@@ -61,19 +52,14 @@ def main(checkpoint, out, force, int8, calib, preset, random_init, overrides, se
             try:
                 verify_bundle(verify_bundle_dir, verify_checkpoint, log=_log)
             except OSError as e:
-                raise click.ClickException(f"{e.filename or verify_bundle_dir}: {e.strerror or e}") from None
+                raise FhtpError(f"{e.filename or verify_bundle_dir}: {e.strerror or e}") from None
             click.echo(f"OK: {verify_bundle_dir} verified")
             return
         _export(checkpoint, out, force, int8, calib, preset, random_init, overrides, seed, exporter, no_parity,
                 verify_checkpoint)
-    except _user_errors() as e:
-        raise click.ClickException(str(e)) from None
     except OSError as e:  # disk full, permissions, ... while writing: the partial folder is already gone
         where = f"{e.filename}: " if e.filename else ""
-        raise click.ClickException(f"{where}{e.strerror or e}; no bundle written") from None
-    except KeyboardInterrupt:
-        click.echo("fhtp-export: interrupted; no bundle written", err=True)
-        sys.exit(130)
+        raise FhtpError(f"{where}{e.strerror or e}; no bundle written") from None
 
 
 def _export(checkpoint, out, force, int8, calib, preset, random_init, overrides, seed, exporter, no_parity,

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import torch
 
+from fhtp.runtime.errors import FhtpError
+
 from .backbone import without_removed_modules
 from .config import ConfigError, FHTPConfig
 from .network import FHTP
@@ -22,7 +24,7 @@ CHECKPOINT_FORMAT = "fhtp-checkpoint"
 CHECKPOINT_VERSION = 1
 
 
-class CheckpointError(ValueError):
+class CheckpointError(FhtpError, ValueError):
     """A checkpoint is missing, unreadable, not safetensors, or does not fit its config."""
 
 

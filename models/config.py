@@ -11,6 +11,8 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fhtp.runtime.errors import FhtpError
+
 PRESET_DIR = Path(__file__).with_name("presets")
 JOINTS_PER_HAND = 21
 HAND_TYPE_FEATURES = ("none", "aux", "probs", "text")
@@ -20,7 +22,7 @@ CUES = ("image", "pose", "object")
 TEXT_ENCODERS = ("clip", "minilm", "onehot")
 
 
-class ConfigError(ValueError):
+class ConfigError(FhtpError, ValueError):
     """A config value, override or preset is invalid; the message names the field."""
 
 

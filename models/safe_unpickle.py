@@ -31,6 +31,8 @@ from typing import Any
 
 import torch
 
+from fhtp.runtime.errors import FhtpError
+
 
 def _latin1_bytes(text: str, encoding: str = "utf-8", errors: str = "strict") -> bytes:
     """Protocol 2 writes bytes as _codecs.encode(text, 'latin1'); no other codec is ever looked up."""
@@ -70,7 +72,7 @@ ADMITTED_GLOBALS: dict[tuple[str, str], Any] = {**_PLAIN, **_TORCH_REBUILD, **_S
 PLACEHOLDER_MODULE = "torch.optim"
 
 
-class ForbiddenGlobalError(pickle.UnpicklingError):
+class ForbiddenGlobalError(FhtpError, pickle.UnpicklingError):
     """The pickle names a global outside the admitted table; nothing of it was called."""
 
     def __init__(self, module: str, name: str):
@@ -79,7 +81,7 @@ class ForbiddenGlobalError(pickle.UnpicklingError):
                          f"tensors, plain containers and (as inert placeholders) torch.optim objects")
 
 
-class PickledCheckpointError(ValueError):
+class PickledCheckpointError(FhtpError, ValueError):
     """A pickled checkpoint is missing, unreadable, of an unsupported kind, or names a forbidden global."""
 
 

@@ -9,10 +9,12 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fhtp.runtime.errors import FhtpError
+
 DEFAULT_TAXONOMY_PATH = Path(__file__).with_name("hand_types.json")
 
 
-class TaxonomyError(ValueError):
+class TaxonomyError(FhtpError, ValueError):
     """A taxonomy file is unreadable or malformed, or a hand-type name is unknown."""
 
 

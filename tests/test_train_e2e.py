@@ -103,7 +103,7 @@ def test_a_set_that_contradicts_the_data_is_one_line(tree, tmp_path):
                                              str(tmp_path / "r"), "--set", "num_actions=7"])
     assert result.exit_code != 0
     assert result.output.strip().splitlines() == [
-        f"Error: --set num_actions=7 contradicts the data: {tree} has num_actions=2"]
+        f"fhtp-train: error: --set num_actions=7 contradicts the data: {tree} has num_actions=2"]
 
 
 def test_fhtp_eval_refuses_a_model_for_another_dataset_shape(tree, tmp_path):

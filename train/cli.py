@@ -7,7 +7,6 @@
 """
 from __future__ import annotations
 
-import contextlib
 import json
 import sys
 from pathlib import Path
@@ -15,34 +14,9 @@ from pathlib import Path
 import click
 
 from fhtp.models.config import ConfigError, available_presets, preset_config
+from fhtp.runtime.errors import FhtpCommand, FhtpError
 
 DATA_KINDS = ("fpha", "h2o", "synth")
-
-
-def _user_error_types() -> tuple[type[BaseException], ...]:
-    """The library errors that mean bad input: each becomes one line and exit status 1."""
-    from fhtp.models.checkpoint import CheckpointError
-    from fhtp.models.taxonomy import TaxonomyError
-
-    from .loop import RunError
-    from .train_state import TrainStateError
-
-    types: list[type[BaseException]] = [ConfigError, CheckpointError, TaxonomyError, RunError, TrainStateError]
-    with contextlib.suppress(ImportError):
-        from . import data
-
-        types += [t for t in (getattr(data, "DataError", None),) if isinstance(t, type)]
-    return tuple(types)
-
-
-@contextlib.contextmanager
-def user_errors():
-    try:
-        yield
-    except _user_error_types() as e:
-        raise click.ClickException(str(e).splitlines()[0] if str(e) else type(e).__name__) from None
-    except FileNotFoundError as e:
-        raise click.ClickException(f"{e.filename}: not found") from None
 
 
 def _set_threads(threads: int | None) -> None:
@@ -58,11 +32,11 @@ def _device(name: str):
     try:
         return D.init_distributed(name)
     except (RuntimeError, ValueError) as e:
-        raise click.ClickException(str(e)) from None
+        raise FhtpError(str(e)) from None
 
 
 # ---------------------------------------------------------------------- fhtp-train
-@click.command("fhtp-train", context_settings={"help_option_names": ["-h", "--help"]})
+@click.command("fhtp-train", cls=FhtpCommand)
 @click.option("--preset", type=click.Choice(available_presets()), help="Model preset (required unless --resume).")
 @click.option("--data", "data_kind", type=click.Choice(DATA_KINDS), help="Dataset format; synth = a tree written by fhtp-synth.")
 @click.option("--root", type=click.Path(file_okay=False), help="Dataset root folder.")
@@ -106,62 +80,61 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
                      grad_clip_norm=grad_clip_norm, workers=workers, seed=seed,
                      amp=amp)
     _set_threads(threads)
-    with user_errors():
-        if resume:
-            if preset or overrides:
-                raise click.UsageError("--resume continues the run with its own config; drop --preset and --set")
-            saved = read_run_config(run_dir)
-            cfg = FHTPConfig.from_dict(saved["model"], source=f"{run_dir}/config.json")
-            changed = {k: v for k, v in cli_train.items() if v is not None and k != "epochs"}
-            if changed:
-                raise click.UsageError(f"--resume keeps the run's training settings; only --epochs may change "
-                                       f"(got {', '.join('--' + k.replace('_', '-') for k in changed)})")
-            train_cfg = TrainConfig.from_dict(saved["train"]).replace(epochs=epochs)
-            d = saved.get("data") or {}
-            spec = DataSpec(data=data_kind or d.get("data"), root=root or d.get("root"),
-                            cache_dir=cache_dir or d.get("cache_dir"),
-                            hand_type_labels=hand_type_labels or d.get("hand_type_labels"))
-            overrides = ()
-        else:
-            if not preset:
-                raise click.UsageError("--preset is required (or --resume to continue a run)")
-            if not data_kind or not root:
-                raise click.UsageError("--data and --root are required")
-            cfg = preset_config(preset).with_overrides(list(overrides))
-            train_cfg = train_preset(preset).replace(**cli_train)
-            spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir, hand_type_labels=hand_type_labels)
-        if not spec.data or not spec.root:
+    if resume:
+        if preset or overrides:
+            raise click.UsageError("--resume continues the run with its own config; drop --preset and --set")
+        saved = read_run_config(run_dir)
+        cfg = FHTPConfig.from_dict(saved["model"], source=f"{run_dir}/config.json")
+        changed = {k: v for k, v in cli_train.items() if v is not None and k != "epochs"}
+        if changed:
+            raise click.UsageError(f"--resume keeps the run's training settings; only --epochs may change "
+                                   f"(got {', '.join('--' + k.replace('_', '-') for k in changed)})")
+        train_cfg = TrainConfig.from_dict(saved["train"]).replace(epochs=epochs)
+        d = saved.get("data") or {}
+        spec = DataSpec(data=data_kind or d.get("data"), root=root or d.get("root"),
+                        cache_dir=cache_dir or d.get("cache_dir"),
+                        hand_type_labels=hand_type_labels or d.get("hand_type_labels"))
+        overrides = ()
+    else:
+        if not preset:
+            raise click.UsageError("--preset is required (or --resume to continue a run)")
+        if not data_kind or not root:
             raise click.UsageError("--data and --root are required")
-        if not Path(spec.root).is_dir():
-            raise click.BadParameter(f"{spec.root}: not a folder", param_hint="--root")
-        if not resume and (Path(run_dir) / LAST).exists():
-            raise click.UsageError(f"{run_dir} already holds a run; pass --resume to continue it or choose another --out")
+        cfg = preset_config(preset).with_overrides(list(overrides))
+        train_cfg = train_preset(preset).replace(**cli_train)
+        spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir, hand_type_labels=hand_type_labels)
+    if not spec.data or not spec.root:
+        raise click.UsageError("--data and --root are required")
+    if not Path(spec.root).is_dir():
+        raise click.BadParameter(f"{spec.root}: not a folder", param_hint="--root")
+    if not resume and (Path(run_dir) / LAST).exists():
+        raise click.UsageError(f"{run_dir} already holds a run; pass --resume to continue it or choose another --out")
 
-        ctx = _device(device)
-        try:
-            prepared = prepare_data(spec, cfg, list(overrides), seed=train_cfg.seed)
-            if resume:
-                if _label_sizes(prepared.cfg) != _label_sizes(cfg):
-                    raise ConfigError(f"{spec.root}: the data's label spaces {_label_sizes(prepared.cfg)} differ from "
-                                      f"the run's {_label_sizes(cfg)}")
-                # The weights (text table included) come from the run's last checkpoint.
-                model = load_checkpoint(Path(run_dir) / LAST).model
-            else:
-                model = build_model(prepared.cfg, prepared.taxonomy, text_cache_dir, seed=train_cfg.seed)
-            if ctx.is_main:
-                n = sum(p.numel() for p in model.parameters())
-                click.echo(f"fhtp-train: {model.cfg.preset} model, {n / 1e6:.2f} M parameters, "
-                           f"{len(prepared.train_set.sequences)} training sequences ({len(prepared.train_set)} clips per epoch), "
-                           f"{len(prepared.val_set) if prepared.val_set is not None else 0} validation windows, "
-                           f"{ctx.world_size} process(es) on {ctx.device}", err=True)
-                if prepared.val_note:
-                    click.echo(f"fhtp-train: {prepared.val_note}", err=True)
-            result = fit(model, prepared.train_set, prepared.val_set, train_cfg, run_dir,
-                         labels=prepared.train_set.labels, taxonomy=prepared.taxonomy, run_info=spec.to_dict(),
-                         extra=checkpoint_extra(prepared, spec), ctx=ctx, resume=resume, progress=not no_progress,
-                         log=lambda line: click.echo(line, err=True))
-        finally:
-            D.shutdown(ctx)
+    ctx = _device(device)
+    try:
+        prepared = prepare_data(spec, cfg, list(overrides), seed=train_cfg.seed)
+        if resume:
+            if _label_sizes(prepared.cfg) != _label_sizes(cfg):
+                raise ConfigError(f"{spec.root}: the data's label spaces {_label_sizes(prepared.cfg)} differ from "
+                                  f"the run's {_label_sizes(cfg)}")
+            # The weights (text table included) come from the run's last checkpoint.
+            model = load_checkpoint(Path(run_dir) / LAST).model
+        else:
+            model = build_model(prepared.cfg, prepared.taxonomy, text_cache_dir, seed=train_cfg.seed)
+        if ctx.is_main:
+            n = sum(p.numel() for p in model.parameters())
+            click.echo(f"fhtp-train: {model.cfg.preset} model, {n / 1e6:.2f} M parameters, "
+                       f"{len(prepared.train_set.sequences)} training sequences ({len(prepared.train_set)} clips per epoch), "
+                       f"{len(prepared.val_set) if prepared.val_set is not None else 0} validation windows, "
+                       f"{ctx.world_size} process(es) on {ctx.device}", err=True)
+            if prepared.val_note:
+                click.echo(f"fhtp-train: {prepared.val_note}", err=True)
+        result = fit(model, prepared.train_set, prepared.val_set, train_cfg, run_dir,
+                     labels=prepared.train_set.labels, taxonomy=prepared.taxonomy, run_info=spec.to_dict(),
+                     extra=checkpoint_extra(prepared, spec), ctx=ctx, resume=resume, progress=not no_progress,
+                     log=lambda line: click.echo(line, err=True))
+    finally:
+        D.shutdown(ctx)
     if ctx.is_main:
         best = result.best
         click.echo(json.dumps({"run_dir": str(result.run_dir), "epochs": result.epochs, "best": best,
@@ -173,7 +146,7 @@ def _label_sizes(cfg) -> dict:
 
 
 # ---------------------------------------------------------------------- fhtp-eval
-@click.command("fhtp-eval", context_settings={"help_option_names": ["-h", "--help"]})
+@click.command("fhtp-eval", cls=FhtpCommand)
 @click.argument("checkpoint", type=click.Path(dir_okay=True))
 @click.option("--data", "data_kind", type=click.Choice(DATA_KINDS), required=True)
 @click.option("--root", type=click.Path(file_okay=False), required=True)
@@ -192,12 +165,11 @@ def eval_main(checkpoint, data_kind, root, split, out_dir, per_action, batch_siz
               device, amp, threads):
     """Evaluate CHECKPOINT (an fhtp .safetensors) on one split: JSON, Markdown and PNG plots."""
     _set_threads(threads)
-    with user_errors():
-        if not Path(root).is_dir():
-            raise click.BadParameter(f"{root}: not a folder", param_hint="--root")
-        report, paths = evaluate_checkpoint(checkpoint, data_kind, root, split, out_dir=out_dir, per_action=per_action,
-                                            batch_size=batch_size, workers=workers, cache_dir=cache_dir,
-                                            hand_type_labels=hand_type_labels, device=device, amp=amp)
+    if not Path(root).is_dir():
+        raise click.BadParameter(f"{root}: not a folder", param_hint="--root")
+    report, paths = evaluate_checkpoint(checkpoint, data_kind, root, split, out_dir=out_dir, per_action=per_action,
+                                        batch_size=batch_size, workers=workers, cache_dir=cache_dir,
+                                        hand_type_labels=hand_type_labels, device=device, amp=amp)
     from .evaluate import report_markdown
 
     click.echo(report_markdown(report, title=f"{Path(checkpoint).name} on {data_kind} {split}"))

@@ -31,8 +31,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fhtp.runtime.errors import FhtpError
 
-class DataError(ValueError):
+
+class DataError(FhtpError, ValueError):
     """A dataset file is missing, malformed or inconsistent; the message names the file
     (and line) and what is wrong."""
 

@@ -1,32 +1,15 @@
 """fhtp-import: an official HTT/FHTP checkpoint -> an fhtp run directory that fhtp-export takes."""
 from __future__ import annotations
 
-import sys
-
 import click
 
-from ..config import ConfigError
-from .layout import RUNTIME_FIELDS, OfficialImportError
+from fhtp.runtime.errors import FhtpCommand, FhtpError
+
 from .labels import LabelFileError, read_label_file, read_name_list
+from .layout import RUNTIME_FIELDS
 
 
-class _OneLineErrors(click.Command):
-    """Every error, usage errors included, as one line `fhtp-import: error: ...` and a non-zero exit."""
-
-    def main(self, *args, **kwargs):
-        kwargs.pop("standalone_mode", None)
-        try:
-            result = super().main(*args, standalone_mode=False, **kwargs)
-        except click.ClickException as e:
-            click.echo(f"fhtp-import: error: {e.format_message()}", err=True)
-            sys.exit(e.exit_code)
-        except click.Abort:
-            click.echo("fhtp-import: interrupted; nothing written", err=True)
-            sys.exit(130)
-        sys.exit(result if isinstance(result, int) else 0)
-
-
-@click.command(cls=_OneLineErrors, context_settings={"help_option_names": ["-h", "--help"]})
+@click.command("fhtp-import", cls=FhtpCommand, interrupted="interrupted; nothing written")
 @click.argument("checkpoint", type=click.Path(dir_okay=False, path_type=str))
 @click.option("--dataset", required=True, type=click.Choice(["fpha", "h2o"]),
               help="What the checkpoint was trained on: fpha (one hand) or h2o (two hands).")
@@ -65,10 +48,8 @@ def main(checkpoint: str, dataset: str, labels_path: str, objects_path: str | No
         result = import_official(checkpoint, dataset, names.actions, objects, official_eval=official_eval,
                                  overrides=list(overrides), labels_source=f"--labels {labels_path}")
         path = write_run_dir(result, out_dir, force=force)
-    except (OfficialImportError, LabelFileError, ConfigError) as e:
-        raise click.ClickException(str(e)) from None
     except OSError as e:
-        raise click.ClickException(f"--out {out_dir}: cannot write ({e.strerror or e})") from None
+        raise FhtpError(f"--out {out_dir}: cannot write ({e.strerror or e})") from None
     for line in result.report.summary_lines():
         click.echo(line)
     click.echo(f"wrote {path} (+ config.json, taxonomy.json, import_report.json)")

@@ -17,8 +17,10 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from fhtp.runtime.errors import FhtpError
 
-class LabelFileError(ValueError):
+
+class LabelFileError(FhtpError, ValueError):
     """A label file is missing or malformed; the message names the file and the line."""
 
 

@@ -28,6 +28,8 @@ from dataclasses import dataclass, field
 
 import torch
 
+from fhtp.runtime.errors import FhtpError
+
 from ..config import JOINTS_PER_HAND, ConfigError, FHTPConfig, preset_config
 from ..transformer import sinusoidal_encoding
 
@@ -77,7 +79,7 @@ REQUIRED = ("action_token", "meshregnet.base_net.conv1.weight", "meshregnet.base
             "action_classification.classifier.weight", FUSION + "weight")
 
 
-class OfficialImportError(ValueError):
+class OfficialImportError(FhtpError, ValueError):
     """An official checkpoint cannot be imported exactly; the message names the file and the keys."""
 
 

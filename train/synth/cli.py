@@ -7,8 +7,10 @@ import time
 
 import click
 
+from fhtp.runtime.errors import FhtpCommand, FhtpError
+
 from .actions import ACTIONS
-from .generate import SynthConfig, SynthError, generate
+from .generate import SynthConfig, generate
 
 
 def _size(ctx, param, value):
@@ -21,7 +23,7 @@ def _size(ctx, param, value):
     return (w, h)
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.command("fhtp-synth", cls=FhtpCommand)
 @click.option("--format", "fmt", type=click.Choice(["fpha", "h2o"]), required=True, help="On-disk layout to write.")
 @click.option("--out", type=click.Path(file_okay=False), required=True, help="Output folder (must be empty or absent).")
 @click.option("--subjects", type=int, default=None, help="Number of subjects [default: 6 for fpha, 4 for h2o].")
@@ -59,10 +61,8 @@ def main(fmt, out, subjects, test_subjects, val_subjects, seed, sequences_per_ac
 
     try:
         summary = generate(cfg, overwrite=overwrite, progress=progress)
-    except SynthError as e:
-        raise click.ClickException(str(e)) from None
     except OSError as e:
-        raise click.ClickException(f"{getattr(e, 'filename', None) or out}: {e.strerror or e}") from None
+        raise FhtpError(f"{getattr(e, 'filename', None) or out}: {e.strerror or e}") from None
     dt = time.perf_counter() - t0
     cpu = _cpu_seconds() - cpu0
     if not quiet:

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from fhtp.models.taxonomy import load_taxonomy
+from fhtp.runtime.errors import FhtpError
 
 from .. import fpha, h2o
 from ..hand_type_labels import runs, write_plain, write_range_csvs
@@ -38,7 +39,7 @@ SCENARIOS = {"juice_bottle": "kitchen", "milk_carton": "kitchen", "soda_can": "k
              "ball": "social", "card": "social", "pen": "office", "spray_bottle": "house", "jar": "kitchen", "phone": "office"}
 
 
-class SynthError(ValueError):
+class SynthError(FhtpError, ValueError):
     """A generation option is invalid or the output folder cannot be used."""
 
 

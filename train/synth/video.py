@@ -13,6 +13,8 @@ from pathlib import Path
 import click
 import cv2
 
+from fhtp.runtime.errors import FhtpCommand
+
 from .actions import ACTIONS
 from .generate import Job, SynthConfig, SynthError, intrinsics_matrix, simulate
 from .render import SequenceRenderer
@@ -44,7 +46,7 @@ def write_sample_video(out: str | Path, actions: tuple[str, ...], seed: int = 1,
     return frames
 
 
-@click.command()
+@click.command("fhtp-synth-video", cls=FhtpCommand)
 @click.argument("out", type=click.Path(dir_okay=False))
 @click.option("--actions", default="open_juice_bottle,pour_juice_bottle", show_default=True,
               help=f"Comma-separated, from: {', '.join(a.name for a in ACTIONS)}.")
@@ -61,10 +63,7 @@ def main(out, actions, seed, subject, size, duration_scale):
     names = tuple(a.strip() for a in actions.split(",") if a.strip())
     if not names:
         raise click.BadParameter("no action named (comma-separated names)", param_hint="--actions")
-    try:
-        n = write_sample_video(out, names, seed=seed, subject=subject, size=(w, h), duration_scale=duration_scale)
-    except SynthError as e:
-        raise click.ClickException(str(e)) from None
+    n = write_sample_video(out, names, seed=seed, subject=subject, size=(w, h), duration_scale=duration_scale)
     click.echo(f"{out}: {n} frames at {FPS:g} fps, {w}x{h}")
 
 

@@ -22,7 +22,8 @@ import importlib
 
 _HOMES = {
     ".bundle": ("BundleError", "Manifest", "load_manifest"),
-    ".engine": ("Engine", "EngineError", "EngineOptions", "Run", "Stream", "StageStats"),
+    ".engine": ("Engine", "EngineError", "EngineOptions", "Run"),
+    ".stream": ("FrameMeta", "StageStats", "Stream"),
     ".geometry": ("FrameGeometry", "Intrinsics", "IntrinsicsError", "IntrinsicsSpec", "load_intrinsics",
                   "parse_intrinsics"),
     ".results": ("RESULTS_SCHEMA", "RESULTS_VERSION", "ActionResult", "FrameResult", "HandResult", "Prediction"),

@@ -6,22 +6,23 @@
             ...
     run.summary()                                   # counts, per-stage latency, throughput, RSS
 
-Streaming semantics (DESIGN.md): every `spacing`-th frame is sampled and encoded at once
-(micro-batched when asked); in segment mode the local graph runs when k sampled frames
-are buffered, in sliding mode on every sampled frame over the last k. Every local step's
-tokens enter a ring of the last K tokens, and the global graph runs after every segment
-with `valid` marking the filled positions: oldest first, padding at the end, exactly as
-an offline clip of that many frames. At the end of a stream a partial segment is run
-with `valid` marking its real frames.
+Streaming semantics (stream.py; the README's "Streaming" section): every `spacing`-th
+frame is sampled and encoded at once (micro-batched when asked); in segment mode the local
+graph runs when k sampled frames are buffered, in sliding mode on every sampled frame over
+the last k. Every local step's tokens enter a ring of the last K tokens, and the global
+graph runs after every segment with `valid` marking the filled positions: oldest first,
+padding at the end, exactly as an offline clip of that many frames. At the end of a
+stream a partial segment is run with `valid` marking its real frames.
 
 `Engine.open_stream` gives the same engine without threads or sources, for callers that
 bring their own frames (tests, other programs): push input-size frames, get results.
+Here: the engine (a loaded bundle), and `Run` (a source read in its own thread).
 """
 from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -34,12 +35,10 @@ from .geometry import FrameGeometry, Intrinsics, IntrinsicsSpec, intrinsics_from
 from .graphs import open_graph
 from .reader import FrameReader, FrameSlot
 from .sessions import GRAPH_PRECISION, SessionError, SessionSettings, check_precision
-from .results import (RESULTS_SCHEMA, RESULTS_VERSION, ActionResult, FrameResult, HandResult, Prediction, Result,
-                      top_predictions)
-from .smoothing import ActionSmoother
+from .results import RESULTS_SCHEMA, RESULTS_VERSION, Result
 from .sources import Source, open_source
-from .stats import LatencyStats, Stopwatch, peak_rss_mb, process_age_s, rss_mb
-from .window import SlidingWindow
+from .stats import Stopwatch, peak_rss_mb, process_age_s, rss_mb
+from .stream import Stream
 
 POSE_MODES = ("segment", "sliding")
 DEFAULT_STALL_TIMEOUT_S = 30.0
@@ -103,25 +102,6 @@ class EngineOptions:
         return SessionSettings(engine=self.engine, intra_op_threads=self.intra_op_threads, spinning=self.spinning,
                                latency_hint=self.latency_hint, compile_cache=self.compile_cache,
                                cache_dir=self.cache_dir)
-
-
-@dataclass
-class StageStats:
-    """Per-stage latency (ms) of one stream. encoder/local/global: one graph call;
-    frame_to_pose: frame-in -> its FrameResult; frame_to_action: newest frame-in ->
-    ActionResult; decode: grab + decode + preprocess of a sampled frame (reader thread)."""
-
-    encoder: LatencyStats = field(default_factory=LatencyStats)
-    local: LatencyStats = field(default_factory=LatencyStats)
-    global_: LatencyStats = field(default_factory=LatencyStats)
-    frame_to_pose: LatencyStats = field(default_factory=LatencyStats)
-    frame_to_action: LatencyStats = field(default_factory=LatencyStats)
-    decode: LatencyStats = field(default_factory=LatencyStats)
-
-    def to_dict(self) -> dict:
-        return {"decode": self.decode.summary(), "encoder": self.encoder.summary(), "local": self.local.summary(),
-                "global": self.global_.summary(), "frame_to_pose": self.frame_to_pose.summary(),
-                "frame_to_action": self.frame_to_action.summary()}
 
 
 class Engine:
@@ -229,178 +209,6 @@ class Engine:
         Iterate the returned Run, once, for results."""
         return Run(self, source, intrinsics=intrinsics, realtime=realtime, fps=fps, queue_size=queue_size,
                    display_width=display_width, max_frames=max_frames, log=log, stall_timeout_s=stall_timeout_s)
-
-
-class Stream:
-    """Engine state for one stream: micro-batch, segment buffer, token ring, smoother.
-    All buffers are allocated here, once."""
-
-    def __init__(self, engine: Engine, intrinsics_input: np.ndarray, geometry: FrameGeometry | None):
-        self.engine = e = engine
-        W, H = e.input_size
-        self.geometry = geometry or FrameGeometry.plan(W, H, W, H)
-        self.intrinsics = np.ascontiguousarray(np.asarray(intrinsics_input, np.float32).reshape(1, 3, 3))
-        self.sliding = e.options.pose_mode == "sliding"
-        self.stats = StageStats()
-        b = e.options.micro_batch
-        self._batch = np.zeros((b, H, W, 3), np.uint8)
-        self._batch_meta: list[tuple[int, float, float, FrameGeometry]] = []
-        self._segment = np.zeros((1, e.k, e.C), np.float32)
-        self._segment_valid = np.zeros((1, e.k), bool)
-        self._segment_index = np.full(e.k, -1, np.int64)
-        self._meta: list[tuple[int, float, float, FrameGeometry] | None] = [None] * e.k
-        self._filled = 0  # frames in the current segment
-        self._features = SlidingWindow(e.k, e.C) if self.sliding else None
-        self._window_meta: list = [None] * e.k  # sliding mode: meta by slot count % k
-        self._ring = SlidingWindow(e.K, e.D)
-        self._newest: tuple | None = None  # meta of the newest frame in the ring
-        self._smoother = ActionSmoother(len(e.labels.actions), e.options.smoothing_alpha, e.options.smoothing_margin)
-        self.frames_processed = 0
-        self.pose_results = 0
-        self.action_updates = 0
-
-    # ------------------------------------------------------------------ input
-    def push(self, image: np.ndarray, frame_index: int, timestamp_s: float = 0.0, t_in: float | None = None,
-             geometry: FrameGeometry | None = None) -> list[Result]:
-        """One sampled frame, uint8 (H, W, 3) or (1, H, W, 3) at the input size in the
-        model's colour order. Returns the results it completes (possibly none)."""
-        meta = (int(frame_index), float(timestamp_s), time.perf_counter() if t_in is None else t_in,
-                geometry or self.geometry)
-        b = self.engine.options.micro_batch
-        if b == 1:
-            frame = image if image.ndim == 4 else image[None]
-            self._batch_meta.append(meta)
-            return self._encode(np.ascontiguousarray(frame))
-        self._batch[len(self._batch_meta)] = image.reshape(self._batch.shape[1:])
-        self._batch_meta.append(meta)
-        return self._encode(self._batch) if len(self._batch_meta) == b else []
-
-    def flush(self) -> list[Result]:
-        """Encode a partly filled micro-batch (for the end of a stream)."""
-        if not self._batch_meta:
-            return []
-        return self._encode(self._batch[:len(self._batch_meta)])
-
-    def finish(self) -> list[Result]:
-        """End of stream: flush the micro-batch, then run a final partial segment with
-        `valid` marking its real frames (its tokens join the ring; one more action update)."""
-        results = self.flush()
-        if self.sliding:
-            rem = self._features.count % self.engine.k
-            if rem:  # the last rem features, as an aligned segment with padding at the end
-                start = self._features.filled - rem
-                self._segment[0, :rem] = self._features.rows()[start:start + rem]
-                self._segment_index[:rem] = self._features.frame_indices()[start:start + rem]
-                count = self._features.count
-                self._meta[:rem] = [self._window_meta[(count - rem + i) % self.engine.k] for i in range(rem)]
-                results += self._segment_step(rem, emit_frames=False)
-        elif self._filled:
-            results += self._segment_step(self._filled, emit_frames=True)
-        return results
-
-    # ------------------------------------------------------------------ stages
-    def _encode(self, batch: np.ndarray) -> list[Result]:
-        e = self.engine
-        n = batch.shape[0]
-        t0 = time.perf_counter()
-        features = e.encoder.run({"image": batch}, rows=n)["feature"]
-        self.stats.encoder.add((time.perf_counter() - t0) * 1e3)
-        metas, self._batch_meta = self._batch_meta, []
-        results: list[Result] = []
-        for i in range(n):
-            results += self._add_feature(features[i], metas[i])
-        return results
-
-    def _add_feature(self, feature: np.ndarray, meta) -> list[Result]:
-        e = self.engine
-        self.frames_processed += 1
-        if self.sliding:
-            self._window_meta[self._features.count % e.k] = meta
-            self._features.push(feature, True, meta[0])
-            out = self._run_local(self._features.rows()[None], self._features.valid()[None])
-            pos = self._features.newest_position()
-            results: list[Result] = [self._frame_result(out, pos, meta)]
-            if self._features.count % e.k == 0:  # the window is now exactly an aligned segment
-                self._push_tokens(out["token"][0], self._features.valid(), self._features.frame_indices(),
-                                  [self._window_meta[i] for i in range(e.k)])
-                results.append(self._global_step())
-            return results
-        i = self._filled
-        self._segment[0, i] = feature
-        self._segment_index[i] = meta[0]
-        self._meta[i] = meta
-        self._filled += 1
-        return self._segment_step(e.k, emit_frames=True) if self._filled == e.k else []
-
-    def _segment_step(self, n_valid: int, emit_frames: bool) -> list[Result]:
-        """Local graph on the segment buffer with its first n_valid frames real."""
-        self._segment_valid[0, :n_valid] = True
-        self._segment_valid[0, n_valid:] = False
-        self._segment[0, n_valid:] = 0.0
-        self._segment_index[n_valid:] = -1
-        out = self._run_local(self._segment, self._segment_valid)
-        results: list[Result] = []
-        if emit_frames:
-            results += [self._frame_result(out, i, self._meta[i]) for i in range(n_valid)]
-        self._push_tokens(out["token"][0], self._segment_valid[0], self._segment_index, self._meta)
-        self._filled = 0
-        results.append(self._global_step())
-        return results
-
-    def _run_local(self, feature: np.ndarray, valid: np.ndarray) -> dict[str, np.ndarray]:
-        t0 = time.perf_counter()
-        out = self.engine.local.run({"feature": feature, "valid": valid, "intrinsics": self.intrinsics})
-        self.stats.local.add((time.perf_counter() - t0) * 1e3)
-        return out
-
-    def _push_tokens(self, tokens: np.ndarray, valid: np.ndarray, frame_index: np.ndarray, metas: list) -> None:
-        """k tokens (k, D) of one aligned segment, padding included, so the ring keeps
-        segment alignment (K is a multiple of k) like an offline clip."""
-        self._ring.push_many(tokens, valid, frame_index)
-        last = int(np.flatnonzero(valid).max())
-        self._newest = metas[last]
-
-    def _global_step(self) -> ActionResult:
-        e = self.engine
-        t0 = time.perf_counter()
-        prob = e.global_.run({"token": self._ring.rows()[None], "valid": self._ring.valid()[None]})["action_prob"][0]
-        self.stats.global_.add((time.perf_counter() - t0) * 1e3)
-        idx = self._ring.frame_indices()[self._ring.valid()]
-        label, label_prob, changed = self._smoother.update(prob)
-        names = e.labels.actions
-        newest_index, newest_timestamp, newest_t_in, _ = self._newest
-        latency = (time.perf_counter() - newest_t_in) * 1e3
-        self.stats.frame_to_action.add(latency)
-        self.action_updates += 1
-        return ActionResult(frame_index=newest_index, timestamp_s=newest_timestamp, first_frame_index=int(idx.min()),
-                            window_frames=int(idx.size), top5=top_predictions(prob, names, 5),
-                            label=Prediction(names[label], label_prob), label_changed=changed,
-                            latency_ms=latency, action_prob=prob.copy())
-
-    def _frame_result(self, out: dict[str, np.ndarray], pos: int, meta) -> FrameResult:
-        e = self.engine
-        frame_index, timestamp_s, t_in, geometry = meta
-        joints2d = out["joints2d"][0, pos].copy()  # (J, 2) input px
-        joints3d = out["joints3d"][0, pos]
-        object_prob = out["object_prob"][0, pos].copy()
-        ht_prob = out["hand_type_prob"][0, pos].copy() if "hand_type_prob" in out else None
-        source_2d = geometry.to_source(joints2d)
-        hand_types = e.labels.hand_types
-        hands = []
-        per_hand = e.manifest.hands.joints_per_hand
-        for h, name in enumerate(e.hands):
-            sl = slice(h * per_hand, (h + 1) * per_hand)
-            hr = HandResult(name, source_2d[sl], joints3d[sl].copy())
-            if ht_prob is not None and name in e.typed_hands:
-                top = top_predictions(ht_prob[e.typed_hands.index(name)], hand_types, 3)
-                hr.hand_type, hr.hand_type_top3 = top[0], top
-            hands.append(hr)
-        obj = int(np.argmax(object_prob))
-        latency = (time.perf_counter() - t_in) * 1e3
-        self.stats.frame_to_pose.add(latency)
-        self.pose_results += 1
-        return FrameResult(frame_index, timestamp_s, hands, Prediction(e.labels.objects[obj], float(object_prob[obj])),
-                           latency, joints2d, object_prob, ht_prob, out["token"][0, pos].copy())
 
 
 def resolve_intrinsics(engine: Engine, given: IntrinsicsSpec | Intrinsics | None, width: int,

@@ -34,6 +34,16 @@ def test_window_keeps_the_last_rows_oldest_first_as_a_contiguous_view():
     assert w.valid().all() and w.newest_position() == 3
 
 
+def test_window_carries_each_rows_meta_in_the_order_of_its_rows():
+    w = SlidingWindow(4, 1)
+    for i in range(3):
+        w.push(np.full(1, i, np.float32), frame_index=i, meta=f"frame {i}")
+    assert w.metas() == ["frame 0", "frame 1", "frame 2", None]  # padding carries nothing
+    for i in range(3, 10):
+        w.push(np.full(1, i, np.float32), frame_index=i, meta=f"frame {i}")
+        assert w.metas() == [f"frame {int(r)}" for r in w.rows()[:, 0]]
+
+
 def test_window_push_many_keeps_padding_flags():
     w = SlidingWindow(4, 1)
     w.push_many(np.arange(4, dtype=np.float32)[:, None], np.array([True, True, False, False]), np.array([0, 2, -1, -1]))

@@ -137,15 +137,17 @@ class FHTP(nn.Module):
         return self.action_classifier(self.global_transformer(x, key_valid)[:, 0])
 
     # ------------------------------------------------------------------ whole clip
-    def forward(self, frames: torch.Tensor, valid: torch.Tensor, intrinsics: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(self, frames: torch.Tensor, valid: torch.Tensor, intrinsics: torch.Tensor,
+                segment_length: int | None = None) -> dict[str, torch.Tensor]:
         """frames (B, K, H, W, 3) uint8; valid (B, K) bool, padding only at the end; intrinsics (B, 3, 3).
 
         Returns the local outputs with the segment axis merged back, (B, K, ...), plus
-        action_logits (B, A).
+        action_logits (B, A). segment_length: frames per local segment (default k); training's
+        single-frame stage passes 1, so each frame goes through the local graph alone.
         """
         cfg = self.cfg
         B, K = valid.shape
-        k = cfg.segment_length
+        k = segment_length or cfg.segment_length
         if K % k:
             raise ValueError(f"clip of {K} frames is not a whole number of {k}-frame segments")
         S = K // k

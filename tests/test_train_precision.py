@@ -68,10 +68,10 @@ def test_amp_on_a_cpu_without_bf16_is_a_notice_and_float32(monkeypatch):
 
 def test_cosine_schedule_warms_up_then_decays_to_the_floor():
     cfg = TrainConfig(epochs=4, schedule="cosine", warmup_epochs=1, min_lr_ratio=0.05)
-    factors = [lr_factor(cfg, s, steps_per_epoch=10) for s in range(40)]
+    factors = [lr_factor(cfg, s, total_steps=40, warmup_steps=10) for s in range(40)]
     assert factors[0] == pytest.approx(0.1) and factors[9] == pytest.approx(1.0)
     assert all(x >= y for x, y in zip(factors[9:], factors[10:]))  # monotone decay after warm-up
-    assert lr_factor(cfg, 40, 10) == pytest.approx(0.05)
+    assert lr_factor(cfg, 40, 40, 10) == pytest.approx(0.05)
 
 
 def test_ema_follows_the_weights_with_the_warm_up_ramp():

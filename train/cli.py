@@ -26,6 +26,17 @@ def _set_threads(threads: int | None) -> None:
         torch.set_num_threads(threads)
 
 
+def training_threads() -> int:
+    """fhtp-train's default intra-op threads on a CPU: one core is left to the data loader's
+    workers. On 2 cores one compute thread is also far steadier under other load: each of a
+    small model's thousands of ops per step ends in a barrier, which waits for a descheduled
+    second thread (train_throughput measured 190 vs 25 frames/s with other jobs running)."""
+    import os
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, cores - 1)
+
+
 def _device(name: str):
     from . import distributed as D
 
@@ -54,13 +65,19 @@ def _device(name: str):
 @click.option("--text-cache-dir", type=click.Path(file_okay=False), help="Where CLIP weights are cached (never downloaded).")
 @click.option("--hand-type-labels", type=click.Path(exists=True), help="Hand-type labels (FHTP's CSV or a plain label file/folder).")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
-@click.option("--amp", is_flag=True, default=None, help="Mixed precision (float16 on CUDA, bfloat16 on CPU).")
+@click.option("--amp/--no-amp", default=None,
+              help="Mixed precision: float16 on CUDA, bfloat16 on a CPU with AVX512-BF16/AMX (default: the preset's).")
+@click.option("--channels-last/--no-channels-last", default=None,
+              help="The backbone in NHWC memory layout, oneDNN's fast convolutions (default: the preset's).")
+@click.option("--frame-epochs", type=click.IntRange(min=0),
+              help="How many of the epochs are the single-frame stage that comes first (default: the preset's).")
 @click.option("--seed", type=int, help="Seed of initialisation, data order and augmentation.")
-@click.option("--threads", type=click.IntRange(min=1), help="CPU threads per process for PyTorch (default: its own choice).")
+@click.option("--threads", type=click.IntRange(min=1),
+              help="CPU threads per process for PyTorch (default on a CPU: its cores minus one, for the loader).")
 @click.option("--no-progress", is_flag=True, help="No progress bar (one line per epoch still).")
 def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batch_size, lr, lr_step_epochs, lr_gamma,
-               grad_clip_norm, workers, cache_dir, text_cache_dir, hand_type_labels, device, amp,
-               seed, threads, no_progress):
+               grad_clip_norm, workers, cache_dir, text_cache_dir, hand_type_labels, device, amp, channels_last,
+               frame_epochs, seed, threads, no_progress):
     """Train an FHTP model; writes config.json, metrics.jsonl, best/last checkpoints into --out.
 
     Training settings are the preset's (paper: Adam, lr 3e-5 /10 every 15 epochs, 45 epochs,
@@ -78,18 +95,24 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
 
     cli_train = dict(epochs=epochs, batch_size=batch_size, lr=lr, lr_step_epochs=lr_step_epochs, lr_gamma=lr_gamma,
                      grad_clip_norm=grad_clip_norm, workers=workers, seed=seed,
-                     amp=amp)
-    _set_threads(threads)
+                     amp=amp, channels_last=channels_last, frame_epochs=frame_epochs)
+    _set_threads(threads or (training_threads() if device == "cpu" else None))
     if resume:
-        if preset or overrides:
-            raise click.UsageError("--resume continues the run with its own config; drop --preset and --set")
+        if overrides:
+            raise click.UsageError("--resume continues the run with its own config; drop --set")
         saved = read_run_config(run_dir)
         cfg = FHTPConfig.from_dict(saved["model"], source=f"{run_dir}/config.json")
-        changed = {k: v for k, v in cli_train.items() if v is not None and k != "epochs"}
-        if changed:
-            raise click.UsageError(f"--resume keeps the run's training settings; only --epochs may change "
-                                   f"(got {', '.join('--' + k.replace('_', '-') for k in changed)})")
-        train_cfg = TrainConfig.from_dict(saved["train"]).replace(epochs=epochs)
+        if preset and preset != cfg.preset:
+            raise click.UsageError(f"--preset {preset}: the run in {run_dir} was made with preset {cfg.preset}; "
+                                   f"--resume continues it with its own (drop --preset or choose another --out)")
+        saved_train = TrainConfig.from_dict(saved["train"], source=f"{run_dir}/config.json")
+        differing = [k for k, v in cli_train.items() if v is not None and k != "epochs" and v != getattr(saved_train, k)]
+        if differing:
+            k = differing[0]
+            raise click.UsageError(f"--{k.replace('_', '-')} {cli_train[k]}: the run in {run_dir} was trained with "
+                                   f"{k}={getattr(saved_train, k)}; --resume keeps the run's training settings "
+                                   f"(only --epochs may change)")
+        train_cfg = saved_train.replace(epochs=epochs)
         d = saved.get("data") or {}
         spec = DataSpec(data=data_kind or d.get("data"), root=root or d.get("root"),
                         cache_dir=cache_dir or d.get("cache_dir"),
@@ -101,7 +124,11 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
         if not data_kind or not root:
             raise click.UsageError("--data and --root are required")
         cfg = preset_config(preset).with_overrides(list(overrides))
-        train_cfg = train_preset(preset).replace(**cli_train)
+        preset_train = train_preset(preset)
+        if epochs is not None and frame_epochs is None:
+            # --epochs alone keeps the preset's share of single-frame epochs.
+            cli_train["frame_epochs"] = round(preset_train.frame_epochs * epochs / preset_train.epochs)
+        train_cfg = preset_train.replace(**cli_train)
         spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir, hand_type_labels=hand_type_labels)
     if not spec.data or not spec.root:
         raise click.UsageError("--data and --root are required")

@@ -127,9 +127,17 @@ class ClipDataset(Dataset):
         self.epoch = 0
         self.augment = (augment or AugmentConfig()) if training else None
         self.source = FrameSource(cfg.input_size, cache_dir)
+        self.cache_dir = cache_dir
         self.gaps = gaps or GapLog()
         K, sp = cfg.clip_length, cfg.spacing
         self.windows = [(si, s) for si, r in enumerate(records) for s in covering_starts(r.num_frames, K, sp, eval_stride)]
+
+    def single_frames(self) -> "ClipDataset":
+        """The same training records as one-frame items (clip_length 1): every sampled frame
+        once per epoch, augmented on its own; the single-frame training stage's dataset."""
+        cfg = self.cfg.replace(clip_length=1, segment_length=1)
+        return ClipDataset(self.records, self.info, cfg, training=True, cache_dir=self.cache_dir, seed=self.seed,
+                           augment=self.augment, gaps=self.gaps, eval_stride=self.cfg.spacing)
 
     def set_epoch(self, epoch: int) -> None:
         """Training windows and augmentation depend on the epoch: call before each epoch."""

@@ -78,6 +78,9 @@ class TrainStep:
                  optimizer: torch.optim.Optimizer | None = None, scaler: torch.amp.GradScaler | None = None,
                  forward: torch.nn.Module | None = None, scheduler=None, ema: "ModelEMA | None" = None):
         self.model, self.cfg, self.device = model, model.cfg, device
+        # Adam's second moments of small gradients fall into float32's denormal range, where
+        # x86 arithmetic is ~100x slower (sqrt alone took a third of a CPU step): flush them.
+        torch.set_flush_denormal(True)
         self.scheduler, self.ema = scheduler, ema
         self.amp = bool(train_cfg.amp)
         if optimizer is None:
@@ -90,10 +93,13 @@ class TrainStep:
         self.clip_norm = train_cfg.grad_clip_norm
         self.params = [p for p in model.parameters() if p.requires_grad]
 
-    def __call__(self, batch: dict) -> dict[str, float]:
+    def __call__(self, batch: dict, segment_length: int | None = None) -> dict[str, float]:
+        """segment_length=1: the single-frame stage (items of one frame; no action loss)."""
         batch = {k: v.to(self.device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+        if segment_length == 1:  # a frame is no action clip: its action label carries no loss
+            batch["action"] = torch.full_like(batch["action"], -1)
         with autocast(self.device, self.amp):
-            out = self.forward(batch["frames"], batch["valid"], batch["intrinsics"])
+            out = self.forward(batch["frames"], batch["valid"], batch["intrinsics"], segment_length=segment_length)
         out = {k: v.float() for k, v in out.items()}
         losses = fhtp_loss(out, batch, self.cfg)
         if not torch.isfinite(losses["total"]):
@@ -218,7 +224,20 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
         val_loader = DataLoader(val_set, batch_size=train_cfg.batch_size, shuffle=False, num_workers=train_cfg.workers,
                                 collate_fn=collate_fn)
 
-    optimizer, scheduler = build_optimizer(model, train_cfg, steps_per_epoch=len(loader))
+    frame_loader = None
+    if train_cfg.frame_epochs:
+        if not hasattr(train_set, "single_frames"):
+            raise RunError(f"frame_epochs={train_cfg.frame_epochs}: this training set has no single-frame view")
+        frame_set = train_set.single_frames()
+        frame_sampler = DistributedSampler(frame_set, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True,
+                                           seed=train_cfg.seed, drop_last=False)
+        frame_loader = DataLoader(frame_set, batch_size=train_cfg.frame_batch_size, sampler=frame_sampler,
+                                  num_workers=train_cfg.workers, collate_fn=collate_fn,
+                                  drop_last=len(frame_sampler) > train_cfg.frame_batch_size,
+                                  persistent_workers=train_cfg.workers > 0)
+    stages = [("frames", frame_set, frame_sampler, frame_loader)] * train_cfg.frame_epochs if frame_loader else []
+    stages += [("clips", train_set, sampler, loader)] * (train_cfg.epochs - len(stages))
+    optimizer, scheduler = build_optimizer(model, train_cfg, steps_per_epoch=[len(stage[3]) for stage in stages])
     scaler = torch.amp.GradScaler("cuda", enabled=amp and device.type == "cuda")
     ema = ModelEMA(model, train_cfg.ema_decay) if train_cfg.ema_decay > 0 else None
     if state is not None:
@@ -252,17 +271,18 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
 
     for epoch in range(start_epoch, train_cfg.epochs):
         t0 = time.perf_counter()
-        sampler.set_epoch(epoch)
-        if hasattr(train_set, "set_epoch"):  # the data layer's random windows and augmentation
-            train_set.set_epoch(epoch)
+        stage, stage_set, stage_sampler, stage_loader = stages[epoch]
+        stage_sampler.set_epoch(epoch)
+        if hasattr(stage_set, "set_epoch"):  # the data layer's random windows and augmentation
+            stage_set.set_epoch(epoch)
         lr = optimizer.param_groups[0]["lr"]
-        bar = _progress(loader, f"epoch {epoch + 1}/{train_cfg.epochs}", enabled=progress and ctx.is_main)
-        train_losses, steps = _train_epoch(ddp_model, train_step, bar, epoch)
+        bar = _progress(stage_loader, f"epoch {epoch + 1}/{train_cfg.epochs} ({stage})", enabled=progress and ctx.is_main)
+        train_losses, steps = _train_epoch(ddp_model, train_step, bar, epoch, segment_length=1 if stage == "frames" else None)
         if not per_step_schedule(train_cfg):
             scheduler.step()
         train_losses = D.all_reduce_mean(train_losses, ctx)
 
-        line: dict = {"epoch": epoch + 1, "lr": lr, "steps": steps, "train": train_losses}
+        line: dict = {"epoch": epoch + 1, "stage": stage, "lr": lr, "steps": steps, "train": train_losses}
         last_epoch = epoch + 1 == train_cfg.epochs
         eval_model = ema.module if ema is not None else model
         if val_loader is not None and ((epoch + 1) % train_cfg.val_every == 0 or last_epoch):
@@ -303,13 +323,14 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
                      history=history)
 
 
-def _train_epoch(ddp_model: torch.nn.Module, train_step: "TrainStep", batches, epoch: int) -> tuple[dict[str, float], int]:
+def _train_epoch(ddp_model: torch.nn.Module, train_step: "TrainStep", batches, epoch: int,
+                 segment_length: int | None = None) -> tuple[dict[str, float], int]:
     """One pass over the loader: the mean of each loss term and the number of steps."""
     ddp_model.train()
     sums = {k: 0.0 for k in LOSS_KEYS}
     steps = 0
     for batch in batches:
-        losses = train_step(batch)
+        losses = train_step(batch, segment_length=segment_length)
         if not math.isfinite(losses["total"]):
             raise FloatingPointError(f"training loss became {losses['total']} at epoch {epoch + 1}, step {steps + 1} "
                                      f"({', '.join(f'{k} {v:.3g}' for k, v in losses.items())}); lower --lr")
@@ -405,7 +426,7 @@ def _loss_text(means: dict[str, float]) -> str:
 
 
 def _epoch_text(line: dict, epochs: int, improved: bool) -> str:
-    text = f"epoch {line['epoch']}/{epochs}  {_loss_text(line['train'])}  lr {line['lr']:.2g}  {line['epoch_s']:.0f} s"
+    text = f"epoch {line['epoch']}/{epochs} ({line.get('stage', 'clips')})  {_loss_text(line['train'])}  lr {line['lr']:.2g}  {line['epoch_s']:.0f} s"
     val = line.get("val")
     if val:
         def pct(x):

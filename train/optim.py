@@ -34,6 +34,11 @@ class TrainConfig:
     warmup_epochs: float = 0.0
     min_lr_ratio: float = 0.01
     ema_decay: float = 0.0  # > 0: validate and ship an exponential moving average of the weights
+    # The first frame_epochs of the epochs are a single-frame stage: batches of
+    # frame_batch_size independent frames (one pass over the sampled frames per epoch), each
+    # through encoder, local transformer and heads alone, with every loss but the action's.
+    frame_epochs: int = 0
+    frame_batch_size: int = 64
     weight_decay: float = 0.0
     grad_clip_norm: float = 1.0  # max global L2 norm of the gradients; 0 turns clipping off
     workers: int = 2  # DataLoader worker processes per rank
@@ -61,6 +66,8 @@ class TrainConfig:
              "must be >= 0 and below epochs")
         need(0 <= self.min_lr_ratio <= 1, "min_lr_ratio", "must be in [0, 1]")
         need(0 <= self.ema_decay < 1, "ema_decay", "must be in [0, 1) (0 = off)")
+        need(0 <= self.frame_epochs < self.epochs, "frame_epochs", "must be >= 0 and below epochs")
+        need(self.frame_batch_size >= 1, "frame_batch_size", "must be at least 1")
         return self
 
     def to_dict(self) -> dict:
@@ -79,17 +86,20 @@ class TrainConfig:
         return TrainConfig.from_dict({**self.to_dict(), **{k: v for k, v in changes.items() if v is not None}})
 
 
-# The tiny preset trains from scratch (no ImageNet weights here) on 2 CPU cores: a larger
-# learning rate (3e-5 barely moves a random-init network in the minutes it has) with a
-# short warm-up and a cosine decay, an EMA of the weights, batch 4 (more steps per minute
-# than 8), the backbone channels-last (oneDNN's NHWC convolutions: 3-4x faster on this
-# CPU). bf16 autocast is off: MobileNetV3's depthwise convolutions gain nothing from AMX
-# (python -m fhtp.benchmarks.train_throughput measures it per backbone).
+# The tiny preset trains from scratch (no ImageNet weights here) on 2 CPU cores: first a
+# single-frame stage (batches of 64 independent frames: BatchNorm and the pose head see
+# many hands per step instead of 4 clips' worth), then clips; a larger learning rate (3e-5
+# barely moves a random-init network in the time it has) with a short warm-up and one
+# cosine decay over both stages, an EMA of the weights, batch 4 clips, one loader worker,
+# the backbone channels-last (oneDNN's NHWC convolutions: 3-4x faster on this CPU). bf16
+# autocast is off: MobileNetV3's depthwise convolutions gain nothing from AMX
+# (python -m fhtp.benchmarks.train_throughput measures it per backbone). The paper presets'
+# ResNet-18 is dense convolutions: bf16 autocast runs it on AMX, 2.6x float32 here.
 TRAIN_PRESETS: dict[str, dict] = {
-    "paper-fpha": {"channels_last": True},
-    "paper-h2o": {"channels_last": True},
-    "tiny": {"epochs": 8, "batch_size": 4, "lr": 1e-3, "schedule": "cosine", "warmup_epochs": 0.5,
-             "ema_decay": 0.998, "channels_last": True},
+    "paper-fpha": {"channels_last": True, "amp": True},
+    "paper-h2o": {"channels_last": True, "amp": True},
+    "tiny": {"epochs": 24, "frame_epochs": 8, "batch_size": 4, "workers": 1, "lr": 1e-3, "schedule": "cosine",
+             "warmup_epochs": 0.5, "ema_decay": 0.998, "channels_last": True},
 }
 
 
@@ -103,25 +113,24 @@ def per_step_schedule(cfg: TrainConfig) -> bool:
     return cfg.schedule == "cosine"
 
 
-def lr_factor(cfg: TrainConfig, step: int, steps_per_epoch: int) -> float:
-    """The cosine schedule's multiplier of cfg.lr after `step` optimizer steps."""
-    total = max(1, cfg.epochs * steps_per_epoch)
-    warmup = int(round(cfg.warmup_epochs * steps_per_epoch))
-    if step < warmup:
-        return (step + 1) / warmup
-    progress = min(1.0, (step - warmup) / max(1, total - warmup))
+def lr_factor(cfg: TrainConfig, step: int, total_steps: int, warmup_steps: int) -> float:
+    """The cosine schedule's multiplier of cfg.lr after `step` optimizer steps of total_steps."""
+    if step < warmup_steps:
+        return (step + 1) / warmup_steps
+    progress = min(1.0, (step - warmup_steps) / max(1, total_steps - warmup_steps))
     return cfg.min_lr_ratio + (1.0 - cfg.min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
-def build_optimizer(model: torch.nn.Module, cfg: TrainConfig, steps_per_epoch: int = 1):
+def build_optimizer(model: torch.nn.Module, cfg: TrainConfig, steps_per_epoch: list[int] | None = None):
     """Adam over the trainable parameters and the schedule: StepLR stepped once per epoch
     (schedule=step), or warm-up + cosine stepped after every optimizer step (schedule=cosine;
-    steps_per_epoch sizes it)."""
+    steps_per_epoch, one count per epoch, sizes it; warm-up counts the first epoch's steps)."""
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     if cfg.schedule == "cosine":
-        scheduler = torch.optim.lr_scheduler.LambdaLR(
-            optimizer, lambda step: lr_factor(cfg, step, max(1, steps_per_epoch)))
+        steps = steps_per_epoch or [1] * cfg.epochs
+        total, warmup = sum(steps), int(round(cfg.warmup_epochs * steps[0]))
+        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: lr_factor(cfg, step, total, warmup))
     else:
         scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_step_epochs, gamma=cfg.lr_gamma)
     return optimizer, scheduler

@@ -87,7 +87,8 @@ def _intrinsics(value: str | None):
                    "Default: the bundle's, scaled to the source.")
 @click.option("--realtime", is_flag=True, help="Treat a file as a live source: paced at its frame rate, dropping frames when behind.")
 @click.option("--fps", type=FiniteFloatRange(min=0.1, max=1000),
-              help="Frame rate of an image sequence (default 30) or of a camera or stream; a video file keeps its own.")
+              help="Frame rate of an image sequence (default 30) or of a camera or stream, or the pace of --realtime; "
+                   "a video file's timestamps keep its own rate.")
 @click.option("--stall-timeout", "stall_timeout", type=FiniteFloatRange(min=0.1, max=3600),
               default=DEFAULT_STALL_TIMEOUT_S, show_default=True,
               help="Seconds without a frame after which a camera or stream counts as stalled (exit 3).")
@@ -136,9 +137,10 @@ def main(source, model, out_dir, video_path, show, engine, precision, allow_low_
             plan.abandon()
             raise
         try:
-            if fps is not None and not fps_applies(opened.info):
+            if fps is not None and not fps_applies(opened.info, realtime):
                 raise click.BadParameter(f"{source} is a video file with its own frame rate "
-                                         f"({opened.info.fps:g} fps), which its timestamps follow", param_hint="--fps")
+                                         f"({opened.info.fps:g} fps), which its timestamps follow; --fps paces it "
+                                         f"only with --realtime", param_hint="--fps")
             t0 = time.perf_counter()
             loaded = Engine.load(model, options)
             log(f"model: {model} ({_engine_line(loaded)}, pose mode {pose_mode}), "

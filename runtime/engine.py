@@ -201,9 +201,9 @@ class Engine:
             stall_timeout_s: float | None = DEFAULT_STALL_TIMEOUT_S) -> "Run":
         """Stream a source (what `open_source` accepts, or an open Source) through the
         engine with decoding in its own thread. realtime: treat a file as a live source
-        paced at its own frame rate that drops frames when inference falls behind. fps:
-        the rate of an image sequence or of a live source; a video file keeps its own
-        (EngineError). display_width: keep a copy of every sampled frame at most this wide
+        paced at its frame rate (or at fps) that drops frames when inference falls behind.
+        fps: the rate of an image sequence or of a live source, or the pace of a realtime
+        file; a video file's timestamps keep its own rate (fps without realtime: EngineError). display_width: keep a copy of every sampled frame at most this wide
         for drawing (`Run.display(frame_index)`). stall_timeout_s: a live source that
         delivers no frame for this long has stalled (status "stalled"; None: wait forever).
         Iterate the returned Run, once, for results."""
@@ -368,7 +368,8 @@ class Run:
         return {"schema": SUMMARY_SCHEMA, "version": SUMMARY_VERSION, "status": self.status, "problem": self.problem,
                 "model": self.engine.describe(),
                 "source": {"name": self.source.info.name, "kind": self.source.info.kind, "live": r.live,
-                           "realtime": self.realtime, "fps": r.fps, "width": self.source.info.width,
+                           "realtime": self.realtime, "fps": r.fps,
+                           "pace_fps": r.pace_fps if self.realtime else None, "width": self.source.info.width,
                            "height": self.source.info.height},
                 "frames": {"read": r.frames_read, "sampled": r.frames_sampled, "dropped": r.frames_dropped,
                            "processed": s.frames_processed, "pose_results": s.pose_results,

@@ -26,10 +26,11 @@ from .sources import DEFAULT_FPS, Source, SourceError, SourceInfo
 from .stats import LatencyStats
 
 
-def fps_applies(info: SourceInfo) -> bool:
+def fps_applies(info: SourceInfo, realtime: bool = False) -> bool:
     """Whether a frame rate may be given for a source: image sequences, cameras, streams and
-    files that report none. A video file's own rate is the truth of its timestamps."""
-    return info.kind != "video" or info.fps is None
+    files that report none; for a video file paced as a live source (realtime), the pace.
+    A video file's own rate stays the truth of its timestamps and of the annotated video."""
+    return info.kind != "video" or info.fps is None or realtime
 
 
 @dataclass
@@ -58,15 +59,18 @@ class FrameReader:
         for name, value in (("fps", fps), ("stall_timeout_s", stall_timeout_s)):
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-        if fps is not None and not fps_applies(source.info):
-            raise ValueError(f"{source.info.name}: a video file keeps its own frame rate ({source.info.fps:g} fps)")
+        if fps is not None and not fps_applies(source.info, realtime):
+            raise ValueError(f"{source.info.name}: a video file keeps its own frame rate ({source.info.fps:g} fps); "
+                             f"a rate may only pace it as a live source (realtime)")
         self.source = source
         self.spacing = spacing
         self.input_size = input_size
         self.color_order = color_order
         self.live = source.info.live or realtime if live is None else live
         self.realtime = realtime
-        self.fps = fps or source.info.fps or DEFAULT_FPS
+        own = source.info.fps if source.info.kind == "video" else None
+        self.fps = own or fps or source.info.fps or DEFAULT_FPS  # timestamps of a file, the annotated video
+        self.pace_fps = fps or self.fps  # realtime: how fast frames are delivered
         self.queue_size = max(1, queue_size)
         self.max_frames = max_frames
         self.stall_timeout_s = stall_timeout_s if self.live and not realtime else None  # a paced file cannot stall
@@ -175,7 +179,7 @@ class FrameReader:
 
         try:
             index = 0
-            period = 1.0 / self.fps
+            period = 1.0 / self.pace_fps
             while not self._stop:
                 if self.max_frames is not None and index >= self.max_frames:
                     break

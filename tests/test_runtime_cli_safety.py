@@ -198,6 +198,19 @@ def test_fps_is_refused_for_a_video_file_whose_timestamps_come_from_the_file(cli
     assert [f["t"] for f in frames[:3]] == [0.0, round(2 / 30, 4), round(4 / 30, 4)]
 
 
+def test_fps_only_paces_a_realtime_video_file_whose_timestamps_stay_its_own(clip, tmp_path):
+    r = fhtp_run(clip, "--out", tmp_path / "o", "--realtime", "--fps", "60", "--video", tmp_path / "v.avi")
+    assert r.exit_code == 0, r.output
+    lines = read_jsonl(tmp_path / "o" / "results.jsonl")
+    frames = {x["frame"]: x["t"] for x in lines if x["type"] == "frame"}
+    assert frames[20] == round(20 / 30, 4) and lines[0]["source"]["fps"] == 30
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["source"]["pace_fps"] == 60
+    import cv2
+
+    assert cv2.VideoCapture(str(tmp_path / "v.avi")).get(cv2.CAP_PROP_FPS) == 15  # 30 fps, every 2nd frame
+
+
 def test_fps_sets_the_rate_of_an_image_sequence(tmp_path):
     folder = write_images(tmp_path / "imgs", frames=6)
     assert fhtp_run(folder, "--out", tmp_path / "o", "--fps", "10").exit_code == 0

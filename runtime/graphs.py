@@ -123,7 +123,6 @@ class OpenVinoGraph(GraphRunner):
         super().__init__(spec, path, manifest, settings, precision, free)
         import openvino as ov
 
-        self._ov = ov
         try:
             read = openvino_read(self.path)
         except Exception as e:  # OpenVINO raises RuntimeError/GeneralFailure/... with its own message

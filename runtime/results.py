@@ -5,7 +5,8 @@ produced; every line has "type":
 
   {"type": "header", "schema": "fhtp-results", "version": 1,
    "model": {...}, "source": {...}, "stream": {"spacing", "segment_length", "clip_length", "pose_mode"},
-   "intrinsics": {"source": {fx, fy, cx, cy, width, height}, "input": {...}, "origin": "flag|file|bundle default"},
+   "intrinsics": {"source": {fx, fy, cx, cy, width, height}, "input": {...}, "origin": "given" or how the
+                  bundle default was scaled}: the camera the model decodes with, so fy = fx (square pixels),
    "joint_names": [21 names], "hands": ["right"] or ["left", "right"],
    "labels": {"actions": [...], "objects": [...], "hand_types": [...]}}
 

@@ -40,9 +40,9 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("aux", "hand type as auxiliary loss only", {"hand_type_feature": "aux"}),
     Setting("probs", "hand-type probabilities in F_agg", {"hand_type_feature": "probs"}),
     Setting("text", "FHTP: hand-type text embedding in F_agg", {"hand_type_feature": "text"}),
-    Setting("text-no-image", "FHTP without the image cue F_H", {"hand_type_feature": "text", "global_cues": ["pose", "object"]}),
-    Setting("text-no-pose", "FHTP without the pose cue F_P", {"hand_type_feature": "text", "global_cues": ["image", "object"]}),
-    Setting("text-no-object", "FHTP without the object cue F_O", {"hand_type_feature": "text", "global_cues": ["image", "pose"]}),
+    Setting("text-no-image", "FHTP without the hand-feature cue F_H", {"hand_type_feature": "text", "global_cues": ["pose", "object"]}),
+    Setting("text-no-pose", "FHTP without the pose cue F_P", {"hand_type_feature": "text", "global_cues": ["hand_feature", "object"]}),
+    Setting("text-no-object", "FHTP without the object cue F_O", {"hand_type_feature": "text", "global_cues": ["hand_feature", "pose"]}),
 )
 METRICS = ("action_video_acc", "hand_type_acc", "mepe_mm", "action_window_acc", "object_acc", "mepe_ra_mm")
 

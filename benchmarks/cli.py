@@ -92,16 +92,14 @@ def main(model, preset, checkpoint, out, quick, threads, micro_batch, engine_mic
     """Benchmark a bundle on this CPU: per-graph latency (FP32/INT8, 1 and 2 threads), the
     engine end to end (file and a live 30 fps source), PyTorch baselines, the machine's
     FP32/INT8 limit, scaling with input size and K. Writes JSON, Markdown and PNG plots."""
-    if (model is None) == (preset is None):
-        raise click.UsageError("give exactly one of --model BUNDLE or --preset NAME")
     if checkpoint is not None and not checkpoint.is_file():
         raise click.BadParameter(f"{checkpoint}: file not found", param_hint="--checkpoint")
     engines = _engines(engines)
-    out = _writable_dir(out)
     options = BenchOptions(out=out, model=model, preset=preset, checkpoint=checkpoint, quick=quick, threads=threads,
                            engines=engines, micro_batch=micro_batch, engine_micro_batch=engine_micro_batch,
                            precisions=tuple(precisions) or None, int8=int8, clip=clip, spinning=spinning, max_load=max_load,
                            wait_quiet_s=wait_quiet_s, command=_command(click.get_current_context()))
+    _writable_dir(out)
     run_benchmark(options, log=lambda line: click.echo(line, err=True))
 
 

@@ -21,6 +21,7 @@ import click
 import numpy as np
 
 from fhtp.runtime.errors import FhtpCommand, FhtpError
+from fhtp.runtime.graph_spec import GRAPHS, GRAPHS_BY_NAME
 from fhtp.runtime.sessions import SessionSettings, ort_session
 
 from .machine import describe_machine
@@ -66,21 +67,18 @@ def export_graphs(preset: str, folder: Path, calibration_frames: int) -> tuple[d
     import torch
     import torchvision
 
-    from fhtp.models.checkpoint import Labels
-    from fhtp.models.config import preset_config
-    from fhtp.models.network import FHTP
-    from fhtp.models.taxonomy import load_taxonomy
-
     from fhtp.export.graphs import export_graph, quiet_exporter
-    from fhtp.export.manifest import model_manifest
     from fhtp.export.inputs import generated_frames
+    from fhtp.export.manifest import model_manifest
     from fhtp.export.quantize import QuantSettings, quantize_dynamic_matmul, quantize_qdq
+    from fhtp.models.checkpoint import random_init_checkpoint
+    from fhtp.models.config import preset_config
 
     cfg = preset_config(preset)
-    torch.manual_seed(0)
-    model = FHTP(cfg).eval()
+    ckpt = random_init_checkpoint(cfg)
+    model = ckpt.model
     paths = {key: folder / f"{key}.onnx" for key in GRAPH_NAMES}
-    for graph in ("encoder", "local", "global"):
+    for graph in GRAPHS_BY_NAME:
         export_graph(model, graph, paths[f"{graph}_fp32"])
     frames, _ = generated_frames(cfg, calibration_frames, seed=0)
     quantize_qdq(paths["encoder_fp32"], paths["encoder_int8"], [{"image": f[None]} for f in frames], QuantSettings())
@@ -90,13 +88,11 @@ def export_graphs(preset: str, folder: Path, calibration_frames: int) -> tuple[d
     with quiet_exporter(), torch.no_grad():
         torch.onnx.export(baseline, (torch.randn(1, 3, cfg.input_height, cfg.input_width),), str(paths["baseline"]),
                           input_names=["x"], output_names=["logits"], opset_version=18, dynamo=False)
-    return paths, model_manifest(model, Labels.generic(cfg), load_taxonomy())
+    return paths, model_manifest(model, ckpt.labels, ckpt.taxonomy)
 
 
 def feeds_for(manifest) -> dict[str, dict[str, np.ndarray]]:
     """Batch-1 inputs per variant graph: the contract's for ours, a float NCHW frame for the baseline."""
-    from fhtp.runtime.bundle import GRAPHS
-
     from .graphs import contract_inputs
 
     W, H = manifest.input.size

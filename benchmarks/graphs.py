@@ -13,13 +13,12 @@ from typing import Callable
 
 import numpy as np
 
-from fhtp.runtime.bundle import ENCODER, GLOBAL, LOCAL, GraphSpec, Manifest
+from fhtp.runtime.bundle import Manifest
+from fhtp.runtime.graph_spec import GRAPHS_BY_NAME, GraphSpec
 from fhtp.runtime.graphs import GraphRunner, open_graph
 from fhtp.runtime.sessions import SessionSettings
 
 from .timing import Latency, TimingPlan, time_calls, time_interleaved
-
-SPECS = {"encoder": ENCODER, "local": LOCAL, "global": GLOBAL}
 
 
 @dataclass
@@ -34,7 +33,7 @@ class GraphTiming:
 
     @property
     def per_item_ms(self) -> float:
-        """Median latency per frame (encoder), per segment (local), per window (global)."""
+        """Median latency per item of the batch axis: the graph's unit of work (GraphSpec.unit)."""
         return self.latency.median_ms / self.batch
 
     def to_dict(self, with_samples: bool = False) -> dict:
@@ -67,14 +66,14 @@ def graph_runner(folder: Path, manifest: Manifest, graph: str, precision: str, t
                  spinning: bool = False, engine: str = "ort", cache_dir: str | None = None) -> GraphRunner:
     """A fresh runner of one graph at batch `batch` under the engine's session settings."""
     settings = SessionSettings(engine=engine, intra_op_threads=threads, spinning=spinning, cache_dir=cache_dir)
-    return open_graph(SPECS[graph], folder, manifest, settings, precision, {"N": batch, "B": batch})
+    return open_graph(GRAPHS_BY_NAME[graph], folder, manifest, settings, precision, {"N": batch, "B": batch})
 
 
 def time_graph(folder: Path, manifest: Manifest, graph: str, precision: str, threads: int, batch: int,
                plan: TimingPlan, spinning: bool = False, engine: str = "ort") -> GraphTiming:
     """Median/p95/p99 of one graph through a fresh graph runner."""
     runner = graph_runner(folder, manifest, graph, precision, threads, batch, spinning, engine)
-    feed = contract_inputs(SPECS[graph], manifest, batch)
+    feed = contract_inputs(GRAPHS_BY_NAME[graph], manifest, batch)
     latency = time_calls(lambda: runner.run(feed), plan)
     return GraphTiming(graph, precision, threads, batch, latency, session_record(runner), engine)
 
@@ -100,12 +99,12 @@ def bench_graphs(folder: Path, manifest: Manifest, precisions: list[str], thread
     out = []
     for threads in threads_list:
         configs = [(engine, precision, graph, batch) for engine, chosen in (engine_precisions or {"ort": precisions}).items()
-                   for precision in chosen for graph in SPECS
+                   for precision in chosen for graph in GRAPHS_BY_NAME
                    for batch in (encoder_batches if graph == "encoder" else [1])]
         runners, calls = [], []
         for engine, precision, graph, batch in configs:
             runner = graph_runner(folder, manifest, graph, precision, threads, batch, spinning, engine)
-            feed = contract_inputs(SPECS[graph], manifest, batch)
+            feed = contract_inputs(GRAPHS_BY_NAME[graph], manifest, batch)
             runners.append(runner)
             calls.append(lambda r=runner, f=feed: r.run(f))
         for (engine, precision, graph, batch), runner, latency in zip(configs, runners, time_interleaved(calls, plan)):

@@ -21,10 +21,11 @@ from pathlib import Path
 
 import onnxruntime as ort
 
-from fhtp.runtime.bundle import Manifest, graph_file
+from fhtp.runtime.bundle import Manifest
+from fhtp.runtime.graph_spec import GRAPHS, GRAPHS_BY_NAME, graph_file
 from fhtp.runtime.sessions import SessionSettings
 
-from .graphs import SPECS, contract_inputs
+from .graphs import contract_inputs
 
 CONV_WEIGHT_INPUT = {"Conv": 1, "FusedConv": 1, "QLinearConv": 3}
 
@@ -127,11 +128,11 @@ def profile_graphs(folder: Path, manifest: Manifest, precisions: list[str], thre
     openvino_precisions also OpenVINO's per-layer counters (keys "openvino encoder_int8" ...)."""
     out: dict[str, dict] = {}
     for precision in precisions:
-        for graph, spec in SPECS.items():
+        for spec in GRAPHS:
             feed = contract_inputs(spec, manifest, 1)
-            out[f"{graph}_{precision}"] = op_profile(folder / graph_file(graph, precision), feed, threads, runs)
+            out[f"{spec.name}_{precision}"] = op_profile(folder / spec.file_for(precision), feed, threads, runs)
     for precision in openvino_precisions:
-        for graph in SPECS:
+        for graph in GRAPHS_BY_NAME:
             out[f"openvino {graph}_{precision}"] = openvino_profile(folder, manifest, graph, precision, threads, runs)
     return out
 
@@ -143,7 +144,7 @@ def openvino_profile(folder: Path, manifest: Manifest, graph: str, precision: st
     the share spent in AMX kernels, and the slowest layers that are not on AMX."""
     from fhtp.runtime.sessions import GRAPH_PRECISION, SessionSettings, openvino_compile
 
-    spec = SPECS[graph]
+    spec = GRAPHS_BY_NAME[graph]
     shapes = {t.name: list(manifest.resolve_shape(t, N=1, B=1)) for t in spec.inputs}
     compiled = openvino_compile(folder / graph_file(graph, GRAPH_PRECISION[precision]),
                                 SessionSettings(engine="openvino", intra_op_threads=threads, compile_cache=False),

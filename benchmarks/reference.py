@@ -22,17 +22,12 @@ from .timing import Latency, TimingPlan, time_calls
 def reference_model(manifest_config: dict, checkpoint: str | None = None):
     """The FHTP model to time: the checkpoint's, or a random-init model of the config
     (pretrained-weight sources switched off: nothing loads from disk or network)."""
-    import torch
-
-    from fhtp.models.checkpoint import load_checkpoint
+    from fhtp.models.checkpoint import load_checkpoint, random_init_checkpoint
     from fhtp.models.config import FHTPConfig
-    from fhtp.models.network import FHTP
 
     if checkpoint is not None:
         return load_checkpoint(checkpoint).model.eval()
-    cfg = FHTPConfig.from_dict({**manifest_config, "backbone_pretrained": None}, source="bundle config")
-    torch.manual_seed(0)
-    return FHTP(cfg).eval()
+    return random_init_checkpoint(FHTPConfig.from_dict(manifest_config, source="bundle config")).model
 
 
 @dataclass

@@ -70,11 +70,9 @@ def _time_global(path: Path, K: int, D: int, threads: SessionSettings, plan: Tim
 def bench_scaling(bundle: Path, config: dict, threads: int, plan: TimingPlan, quick: bool,
                   log: Callable[[str], None] = print) -> list[ScalingPoint]:
     """Encoder (batch 1) at every size and global graph (B = 1) at every K, FP32."""
-    import torch
-
     from fhtp.export.graphs import export_graph
+    from fhtp.models.checkpoint import random_init_checkpoint
     from fhtp.models.config import FHTPConfig
-    from fhtp.models.network import FHTP
 
     settings = SessionSettings(intra_op_threads=threads)
     base = {**config, "backbone_pretrained": None}
@@ -86,8 +84,7 @@ def bench_scaling(bundle: Path, config: dict, threads: int, plan: TimingPlan, qu
             if (width, height) == (W0, H0):
                 path, source = bundle / graph_file("encoder"), "bundle"
             else:
-                torch.manual_seed(0)
-                model = FHTP(FHTPConfig.from_dict({**base, "input_width": width, "input_height": height})).eval()
+                model = random_init_checkpoint(FHTPConfig.from_dict({**base, "input_width": width, "input_height": height})).model
                 path, source = Path(tmp) / f"encoder_{width}x{height}.onnx", "exported"
                 export_graph(model, "encoder", path)
             lat = _time_encoder(path, width, height, settings, plan)
@@ -97,8 +94,7 @@ def bench_scaling(bundle: Path, config: dict, threads: int, plan: TimingPlan, qu
             if K == K0:
                 path, source = bundle / graph_file("global"), "bundle"
             else:
-                torch.manual_seed(0)
-                model = FHTP(FHTPConfig.from_dict({**base, "clip_length": K})).eval()
+                model = random_init_checkpoint(FHTPConfig.from_dict({**base, "clip_length": K})).model
                 path, source = Path(tmp) / f"global_K{K}.onnx", "exported"
                 export_graph(model, "global", path)
             lat = _time_global(path, K, D, settings, plan)

@@ -19,9 +19,9 @@ from pathlib import Path
 from typing import Callable
 
 from fhtp.runtime.bundle import BundleError, Manifest, graph_file, load_manifest
-from fhtp.runtime.errors import FhtpError
+from fhtp.runtime.errors import FhtpError, FhtpUsageError
 
-from .cost import graph_costs
+from .cost import bench_costs
 from .endtoend import EngineRun, EngineRunError, render_clip, run_engine
 from .graphs import GraphTiming, bench_graphs
 from .machine import describe_machine, usable_cores, wait_for_quiet
@@ -73,6 +73,10 @@ class BenchOptions:
     max_load: float = 0.7
     wait_quiet_s: float | None = None
     command: str = "fhtp-bench"
+
+    def __post_init__(self):
+        if (self.model is None) == (self.preset is None):
+            raise FhtpUsageError("give exactly one of --model BUNDLE or --preset NAME")
 
     @property
     def main_threads(self) -> int:
@@ -184,8 +188,6 @@ class _Bundle:
         self._tmp: tempfile.TemporaryDirectory | None = None
         self.model = None  # the torch model, when this run made it
         self.export_s: float | None = None
-        if (options.model is None) == (options.preset is None):
-            raise BenchError("give exactly one of --model BUNDLE or --preset NAME")
         if options.model is not None:
             self.folder = Path(options.model)
             try:
@@ -198,13 +200,9 @@ class _Bundle:
         if not _have_torch():
             raise BenchError(f"--preset {options.preset}: exporting a random-init bundle needs torch "
                              "(pip install 'fhtp[train]'), or pass --model BUNDLE")
-        import torch
-
         from fhtp.export import ExportError, export_bundle
-        from fhtp.models.checkpoint import Labels
+        from fhtp.models.checkpoint import random_init_checkpoint
         from fhtp.models.config import ConfigError, preset_config
-        from fhtp.models.network import FHTP
-        from fhtp.models.taxonomy import load_taxonomy
 
         try:
             cfg = preset_config(options.preset)
@@ -212,13 +210,13 @@ class _Bundle:
             raise BenchError(f"--preset: {e}") from None
         self._tmp = tempfile.TemporaryDirectory(prefix="fhtp-bench-bundle-")
         self.folder = Path(self._tmp.name) / f"{options.preset}-random"
-        torch.manual_seed(0)
-        self.model = FHTP(cfg).eval()
+        ckpt = random_init_checkpoint(cfg)
+        self.model = ckpt.model
         log(f"exporting a random-init {options.preset} bundle{' (FP32 + INT8)' if options.int8 else ''} "
             f"into {self.folder} ...")
         t0 = time.perf_counter()
         try:
-            export_bundle(self.model, Labels.generic(cfg), load_taxonomy(cfg.taxonomy), self.folder,
+            export_bundle(ckpt.model, ckpt.labels, ckpt.taxonomy, self.folder,
                           int8=options.int8, check_parity=False, log=lambda line: None)
         except ExportError as e:
             raise BenchError(f"--preset {options.preset}: export failed: {e}") from None
@@ -289,7 +287,7 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
         peak_run = run_kernels(options.threads_list, options.quick, log=log, openvino="openvino" in options.engines)
 
     # -- costs
-    cost = graph_costs(manifest, model if torch_ok else None)
+    cost = bench_costs(manifest, model if torch_ok else None)
     if cost.get("skipped"):
         skipped.append(f"shares of the limit: {cost['skipped']}")
 

@@ -1,6 +1,6 @@
 """fhtp-export: a checkpoint (or a random-init preset) -> a bundle; --verify re-checks one.
 
-    fhtp-export CHECKPOINT --out BUNDLE_DIR [--force] [--int8 [--calib DIR|synth]]
+    fhtp-export CHECKPOINT|RUN_DIR --out BUNDLE_DIR [--force] [--int8 [--calib DIR|synth]]
     fhtp-export --preset NAME --random-init --out BUNDLE_DIR [--set key=value ...]
     fhtp-export --verify BUNDLE_DIR [--checkpoint CHECKPOINT]
 
@@ -42,7 +42,8 @@ def _log(message: str) -> None:
 @click.option("--no-parity", is_flag=True, help="Skip the parity check (benchmark bundles only; the manifest says so).")
 def main(checkpoint, out, force, int8, calib, preset, random_init, overrides, seed, verify_bundle_dir,
          verify_checkpoint, exporter, no_parity) -> None:
-    """Export an FHTP checkpoint to a bundle of three ONNX graphs with a verified manifest."""
+    """Export an FHTP checkpoint (a .safetensors file, or a run folder: its best.safetensors) to a
+    bundle of three ONNX graphs with a verified manifest."""
     try:
         if verify_bundle_dir is not None:
             if checkpoint is not None or out is not None or int8 or preset or random_init:
@@ -82,15 +83,16 @@ def _export(checkpoint, out, force, int8, calib, preset, random_init, overrides,
     from .exporter import check_destination, export_bundle
 
     check_destination(Path(out), force)
-    if random_init:
-        model, labels, taxonomy, extra = _random_model(preset, overrides, seed)
-    else:
-        from fhtp.models.checkpoint import load_checkpoint
+    from fhtp.models.checkpoint import load_checkpoint, random_init_checkpoint, resolve_checkpoint
 
-        ckpt = load_checkpoint(checkpoint)
-        model, labels, taxonomy, extra = ckpt.model, ckpt.labels, ckpt.taxonomy, ckpt.extra
-    manifest = export_bundle(model, labels, taxonomy, out, int8=int8, calibration=calib, force=force,
-                             check_parity=not no_parity, extra=extra, log=_log, exporter=exporter)
+    if random_init:
+        from fhtp.models.config import preset_config
+
+        ckpt = random_init_checkpoint(preset_config(preset).with_overrides(overrides), seed)
+    else:
+        ckpt = load_checkpoint(resolve_checkpoint(checkpoint, log=_log))
+    manifest = export_bundle(ckpt.model, ckpt.labels, ckpt.taxonomy, out, int8=int8, calibration=calib, force=force,
+                             check_parity=not no_parity, extra=ckpt.extra, log=_log, exporter=exporter)
     precision = ""
     if int8:
         from .quantize import int8_encoder_slower
@@ -100,21 +102,6 @@ def _export(checkpoint, out, force, int8, calib, preset, random_init, overrides,
     click.echo(f"  fhtp-run VIDEO --model {out}{precision} --video annotated.mp4   # a video file, camera index or stream")
     click.echo(f"  fhtp-bench --model {out} --out bench   # latency, throughput and memory on this machine")
     click.echo(f"  fhtp-export --verify {out}   # re-check the hashes later (add --checkpoint CKPT for parity)")
-
-
-def _random_model(preset: str, overrides: tuple[str, ...], seed: int):
-    import torch
-
-    from fhtp.models.checkpoint import Labels
-    from fhtp.models.config import preset_config
-    from fhtp.models.network import FHTP
-    from fhtp.models.taxonomy import load_taxonomy
-
-    cfg = preset_config(preset).with_overrides(overrides) if overrides else preset_config(preset)
-    taxonomy = load_taxonomy(cfg.taxonomy)
-    torch.manual_seed(seed)
-    model = FHTP(cfg)
-    return model, Labels.generic(cfg, taxonomy), taxonomy, {"random_init": True, "seed": seed}
 
 
 if __name__ == "__main__":

@@ -1,9 +1,11 @@
-"""What each graph costs: FLOPs, MACs and parameters, counted at export time.
+"""What each graph costs: FLOPs, MACs and parameters, counted at export time into the
+manifest's `cost` section, `{graph: {"flops", "macs", "params", "per"}}` (the one place
+fhtp counts them; fhtp-bench reads them back, benchmarks/cost.py).
 
 FLOPs are torch's FlopCounterMode count (2 per multiply-accumulate of every matmul and
-convolution; element-wise work is not counted), per unit of the graph's batch axis:
-one frame for the encoder, one segment of k frames for the local graph, one clip of K
-tokens for the global graph. fhtp-bench divides them by a measured peak.
+convolution; element-wise work is not counted), per unit of the graph's batch axis
+(`GraphSpec.unit`): one frame for the encoder, one segment of k frames for the local
+graph, one clip of K tokens for the global graph. fhtp-bench divides them by a measured peak.
 """
 from __future__ import annotations
 
@@ -11,10 +13,9 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from fhtp.models.network import FHTP
+from fhtp.runtime.graph_spec import GRAPHS
 
 from .graphs import WRAPPERS, trace_inputs
-
-PER_UNIT = {"encoder": "frame", "local": "segment", "global": "clip"}
 
 
 def graph_parameters(model: FHTP) -> dict[str, int]:
@@ -30,16 +31,16 @@ def graph_parameters(model: FHTP) -> dict[str, int]:
 
 
 @torch.no_grad()
-def graph_costs(model: FHTP) -> dict[str, dict]:
+def count_costs(model: FHTP) -> dict[str, dict]:
     """{graph: {"flops", "macs", "params", "per"}} with FLOPs for one unit of the batch axis."""
     model.eval()
     params = graph_parameters(model)
     costs = {}
-    for graph, wrapper_type in WRAPPERS.items():
-        wrapper = wrapper_type(model)
+    for spec in GRAPHS:
+        wrapper = WRAPPERS[spec.name](model)
         counter = FlopCounterMode(display=False)
         with counter:
-            wrapper(*trace_inputs(graph, model, batch=1))
+            wrapper(*trace_inputs(spec.name, model, batch=1))
         flops = int(counter.get_total_flops())
-        costs[graph] = {"flops": flops, "macs": flops // 2, "params": params[graph], "per": PER_UNIT[graph]}
+        costs[spec.name] = {"flops": flops, "macs": flops // 2, "params": params[spec.name], "per": spec.unit}
     return costs

@@ -23,9 +23,9 @@ from fhtp.runtime.bundle import (GRAPHS, MANIFEST_NAME, METADATA_KEY, Manifest, 
                                  write_manifest)
 from fhtp.runtime.sessions import ort_session
 
-from .cost import graph_costs
+from .cost import count_costs
 from .errors import ExportError
-from .graphs import DEFAULT_EXPORTER, check_contract, export_graph
+from .graphs import DEFAULT_EXPORTER, OPSET, check_contract, export_graph, graph_opset
 from .inputs import parity_clips
 from .manifest import model_manifest
 from .parity import GraphChain, Tolerance, measure_parity, parity_failures
@@ -67,6 +67,7 @@ def _export_bundle(model: FHTP, labels: Labels, taxonomy: Taxonomy, out_dir: Pat
     cfg = model.cfg
     manifest = model_manifest(model, labels, taxonomy, extra)
     manifest.versions["torch.onnx exporter"] = exporter
+    manifest.versions["onnx_opset"] = OPSET
     calibration_source = None
     if int8:
         from .calibration import CalibrationSource
@@ -88,7 +89,7 @@ def _export_bundle(model: FHTP, labels: Labels, taxonomy: Taxonomy, out_dir: Pat
             proto = export_graph(model, spec.name, path, exporter=exporter)
             check_graph(proto, path, manifest)
             log(f"  {spec.file:<16} {_mb(path):>8}  exported and checked in {time.perf_counter() - t:.1f} s")
-        manifest.cost = graph_costs(model)
+        manifest.cost = count_costs(model)
 
         if check_parity:
             t = time.perf_counter()
@@ -137,14 +138,17 @@ def engine_agreement(folder: Path, manifest: Manifest, cfg, reference, log: Call
 
 
 def check_graph(proto: onnx.ModelProto, path: Path, manifest: Manifest) -> None:
-    """onnx.checker full check (from the file, so it sees what was written), the contract, and no
-    training-only op."""
+    """onnx.checker full check (from the file, so it sees what was written), the contract, the
+    opset the manifest records (where it records one) and no training-only op."""
     try:
         onnx.checker.check_model(str(path), full_check=True)
     except (onnx.checker.ValidationError, onnx.shape_inference.InferenceError) as e:
         raise ExportError(f"{path.name}: onnx.checker rejects the exported graph ({str(e).splitlines()[0]})") from None
     graph = _spec_of(path.name)
     check_contract(proto, graph, manifest)
+    recorded = manifest.versions.get("onnx_opset")
+    if recorded is not None and graph_opset(proto) != recorded:
+        raise ExportError(f"{path.name}: imports ONNX opset {graph_opset(proto)}, the manifest records {recorded}")
     bad = sorted({n.op_type for n in proto.graph.node} & TRAINING_ONLY_OPS)
     if bad:
         raise ExportError(f"{path.name}: holds training-only ops {', '.join(bad)}")

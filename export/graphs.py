@@ -5,7 +5,7 @@
                                                                     [hand_type_prob], token
     GlobalGraph   token (B, K, D), valid (B, K)                  -> action_prob (B, A)
 
-Names, dtypes and shapes come from fhtp.runtime.bundle (the contract); every wrapper
+Names, dtypes and shapes come from fhtp.runtime.graph_spec (the contract); every wrapper
 returns its outputs in the contract's order, softmax included, so the graphs hold no
 loss and need no label. The hand-type text table stays a buffer of the model and
 becomes the initializer `TEXT_TABLE_INITIALIZER`, read by a Gather on the argmax type.
@@ -24,19 +24,15 @@ import torch
 from torch import nn
 
 from fhtp.models.network import FHTP
-from fhtp.runtime.bundle import ENCODER, GLOBAL, LOCAL, TEXT_TABLE_INITIALIZER, GraphSpec, Manifest
+from fhtp.runtime.bundle import TEXT_TABLE_INITIALIZER, Manifest
+from fhtp.runtime.graph_spec import ENCODER, GLOBAL, LOCAL, GraphSpec
 
 from .errors import ExportError
 
-OPSET = 18
+OPSET = 18  # every graph's ai.onnx opset, recorded as the manifest's versions["onnx_opset"]
 EXPORTERS = ("dynamo", "torchscript")
 DEFAULT_EXPORTER = "torchscript"
 ONNX_DTYPES = {"uint8": onnx.TensorProto.UINT8, "float32": onnx.TensorProto.FLOAT, "bool": onnx.TensorProto.BOOL}
-
-
-def output_names(spec: GraphSpec, has_hand_type: bool) -> list[str]:
-    """The contract outputs a model of this kind has, in contract order."""
-    return [t.name for t in spec.outputs if has_hand_type or t.name not in spec.optional_outputs]
 
 
 class EncoderGraph(nn.Module):
@@ -67,7 +63,7 @@ class LocalGraph(nn.Module):
                  "object_prob": out["object_logits"].softmax(dim=-1), "token": out["token"]}
         if "hand_type_logits" in out:
             probs["hand_type_prob"] = out["hand_type_logits"].softmax(dim=-1)
-        return tuple(probs[name] for name in output_names(LOCAL, "hand_type_logits" in out))
+        return tuple(probs[name] for name in LOCAL.output_names("hand_type_logits" in out))
 
 
 class GlobalGraph(nn.Module):
@@ -82,7 +78,7 @@ class GlobalGraph(nn.Module):
         return self.model.global_step(token, valid).softmax(dim=-1)
 
 
-WRAPPERS = {"encoder": EncoderGraph, "local": LocalGraph, "global": GlobalGraph}
+WRAPPERS = {wrapper.spec.name: wrapper for wrapper in (EncoderGraph, LocalGraph, GlobalGraph)}
 
 
 def trace_inputs(graph: str, model: FHTP, batch: int = 2, seed: int = 1234) -> tuple[torch.Tensor, ...]:
@@ -102,6 +98,11 @@ def trace_inputs(graph: str, model: FHTP, batch: int = 2, seed: int = 1234) -> t
     return (x, valid, intrinsics)
 
 
+def graph_opset(proto: onnx.ModelProto) -> int | None:
+    """The ai.onnx (default domain) opset a graph imports."""
+    return next((o.version for o in proto.opset_import if o.domain in ("", "ai.onnx")), None)
+
+
 def export_graph(model: FHTP, graph: str, path: str | Path, opset: int = OPSET,
                  exporter: str = DEFAULT_EXPORTER) -> onnx.ModelProto:
     """Export one graph of `model` (put in eval mode), name it to the contract, and write it to
@@ -118,9 +119,9 @@ def export_graph(model: FHTP, graph: str, path: str | Path, opset: int = OPSET,
     wrapper = WRAPPERS[graph](model).eval()
     spec: GraphSpec = wrapper.spec
     args = trace_inputs(graph, model)
-    symbol = spec.inputs[0].shape[0]  # N or B
+    symbol = spec.batch_symbol
     inputs = [t.name for t in spec.inputs]
-    outputs = output_names(spec, model.cfg.has_hand_type_head)
+    outputs = spec.output_names(model.cfg.has_hand_type_head)
     with quiet_exporter(), torch.no_grad():
         if exporter == "dynamo":
             batch = torch.export.Dim(symbol)
@@ -187,7 +188,7 @@ def _all_nodes(graph: onnx.GraphProto):
 
 def _name_dims(proto: onnx.ModelProto, spec: GraphSpec) -> None:
     """The batch axis of every input and output carries the contract's symbol (N or B)."""
-    symbol = spec.inputs[0].shape[0]
+    symbol = spec.batch_symbol
     for value in list(proto.graph.input) + list(proto.graph.output):
         dim = value.type.tensor_type.shape.dim[0]
         if not dim.HasField("dim_value"):
@@ -197,7 +198,7 @@ def _name_dims(proto: onnx.ModelProto, spec: GraphSpec) -> None:
 def check_contract(proto: onnx.ModelProto, spec: GraphSpec, manifest: Manifest) -> None:
     """Raise ExportError unless the graph's inputs and outputs are the contract's, in order, with
     its dtypes and shapes (free symbols symbolic, the rest the manifest's sizes)."""
-    expected_outputs = output_names(spec, manifest.has_hand_type)
+    expected_outputs = spec.output_names(manifest.has_hand_type)
     tensors = {t.name: t for t in spec.inputs + spec.outputs}
     for kind, values, names in (("input", proto.graph.input, [t.name for t in spec.inputs]),
                                 ("output", proto.graph.output, expected_outputs)):

@@ -19,10 +19,9 @@ import onnxruntime as ort
 import torch
 
 from fhtp.models.network import FHTP
+from fhtp.runtime.graph_spec import LOCAL
 
-from .graphs import output_names
 from .inputs import ClipBatch
-from fhtp.runtime.bundle import LOCAL
 
 ENCODER_CHUNK = 8  # frames per encoder run (bounds the activation memory of a full clip)
 
@@ -93,7 +92,7 @@ class GraphChain:
                  segment_length: int, has_hand_type: bool):
         self.encoder, self.local, self.global_ = encoder, local, global_
         self.k = segment_length
-        self.local_outputs = output_names(LOCAL, has_hand_type)
+        self.local_outputs = LOCAL.output_names(has_hand_type)
 
     def encode(self, frames: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
         """frames (B, K, H, W, 3) -> features (B, K, C). Given valid (B, K), only real frames are

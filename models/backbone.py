@@ -62,10 +62,10 @@ def _from_cache(cfg: FHTPConfig) -> nn.Module:
 def _load_file(model: nn.Module, path: Path, name: str) -> None:
     """Load a weights file into the trimmed backbone; the file's classifier and head keys
     (modules the backbone no longer has) are ignored, every other key must fit."""
-    from .state import load_state_checked
+    from .state import load_state_exactly
 
     state = without_removed_modules(load_weights_file(path), model)
-    load_state_checked(model, state, f"{path}: weights do not fit {name}", BackboneWeightsError)
+    load_state_exactly(model, state, f"{path}: weights do not fit {name}", BackboneWeightsError)
 
 
 def removed_modules(backbone: nn.Module) -> set[str]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import torch
 
@@ -17,11 +18,12 @@ from fhtp.runtime.errors import FhtpError
 from .backbone import without_removed_modules
 from .config import ConfigError, FHTPConfig
 from .network import FHTP
-from .state import load_state_checked as check_and_load
+from .state import load_state_exactly
 from .taxonomy import Taxonomy, load_taxonomy
 
 CHECKPOINT_FORMAT = "fhtp-checkpoint"
 CHECKPOINT_VERSION = 1
+BEST_CHECKPOINT = "best.safetensors"  # what a run folder holds for export and evaluation
 
 
 class CheckpointError(FhtpError, ValueError):
@@ -85,6 +87,21 @@ def save_checkpoint(path: str | Path, model: FHTP, labels: Labels, taxonomy: Tax
     return path
 
 
+def resolve_checkpoint(path: str | Path, log: Callable[[str], None] | None = None) -> Path:
+    """The checkpoint file `path` names: itself, or for a run folder (fhtp-train's --out,
+    fhtp-import's --out) the BEST_CHECKPOINT inside it, which `log` is told."""
+    path = Path(path)
+    if not path.is_dir():
+        return path
+    best = path / BEST_CHECKPOINT
+    if not best.is_file():
+        raise CheckpointError(f"{path}: is a folder without {BEST_CHECKPOINT}; pass a .safetensors checkpoint or a run "
+                              f"folder of fhtp-train or fhtp-import")
+    if log is not None:
+        log(f"{path} is a run folder: using its {BEST_CHECKPOINT}")
+    return best
+
+
 def read_checkpoint_metadata(path: str | Path) -> dict[str, str]:
     """The metadata strings of an fhtp checkpoint, with a one-line error for anything else."""
     path = Path(path)
@@ -139,9 +156,22 @@ def load_checkpoint(path: str | Path, map_location: str = "cpu") -> Checkpoint:
     return Checkpoint(model=model, labels=labels, taxonomy=taxonomy, extra=extra)
 
 
+def random_init_checkpoint(cfg: FHTPConfig, seed: int = 0) -> Checkpoint:
+    """A seeded random-init model of `cfg` in eval mode, with generic labels: what fhtp-export
+    --random-init, fhtp-bench --preset and the PyTorch reference use where no checkpoint is
+    given (latency does not depend on weight values). Pretrained-weight sources are switched
+    off, so nothing loads from disk or network."""
+    cfg = cfg.replace(backbone_pretrained=None)
+    taxonomy = load_taxonomy(cfg.taxonomy)
+    torch.manual_seed(seed)
+    model = FHTP(cfg).eval()
+    return Checkpoint(model=model, labels=Labels.generic(cfg, taxonomy), taxonomy=taxonomy,
+                      extra={"random_init": True, "seed": seed})
+
+
 def load_state_checked(model: FHTP, state: dict[str, torch.Tensor], source: str) -> None:
     """Load state into an FHTP model strictly, naming every mismatch in one CheckpointError.
     Keys of backbone modules the model no longer has (an unused head, in checkpoints written
     before it was removed) are dropped first."""
     state = without_removed_modules(state, model.encoder.backbone, "encoder.backbone.")
-    check_and_load(model, state, f"{source}: weights do not fit the model its config describes", CheckpointError)
+    load_state_exactly(model, state, f"{source}: weights do not fit the model its config describes", CheckpointError)

@@ -18,7 +18,10 @@ JOINTS_PER_HAND = 21
 HAND_TYPE_FEATURES = ("none", "aux", "probs", "text")
 HAND_TYPE_INPUTS = ("local", "image")
 ENCODER_POOLS = ("avg", "flatten")
-CUES = ("image", "pose", "object")
+CUES = ("hand_feature", "pose", "object")  # F_H, F_P, F_O
+# Cue names of older configs and checkpoints, read as today's: "image" was F_H (not the
+# image feature F_I that hand_type_input="image" means).
+RENAMED_CUES = {"image": "hand_feature"}
 TEXT_ENCODERS = ("clip", "minilm", "onehot")
 
 
@@ -175,6 +178,8 @@ class FHTPConfig:
         if unknown:
             raise ConfigError(f"{source}: unknown config field(s): {', '.join(unknown)}")
         hints = typing.get_type_hints(cls)
+        if isinstance(data.get("global_cues"), (list, tuple)):
+            data = {**data, "global_cues": [RENAMED_CUES.get(c, c) for c in data["global_cues"]]}
         values = {k: _coerce(k, v, hints[k], source) for k, v in data.items()}
         return cls(**values).validate()
 

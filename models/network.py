@@ -108,7 +108,7 @@ class FHTP(nn.Module):
         out["object_logits"] = object_logits
 
         cues = []
-        if "image" in cfg.global_cues:
+        if "hand_feature" in cfg.global_cues:
             cues.append(f_h)
         if self.pose_to_token is not None:
             cues.append(self.pose_to_token(pose_raw[..., :2].flatten(2)))

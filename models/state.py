@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 
 
-def load_state_checked(model: torch.nn.Module, state: dict[str, torch.Tensor], context: str,
+def load_state_exactly(model: torch.nn.Module, state: dict[str, torch.Tensor], context: str,
                        error: type[Exception]) -> None:
     """load_state_dict(strict=True), raising error("<context>: ...") in one line that names
     every kind of mismatch with examples."""

@@ -1,11 +1,9 @@
 """The bundle: the graph contract and the manifest, shared by the exporter and the runtime.
 
 A bundle is a folder with encoder.onnx, local.onnx, global.onnx (and *_int8.onnx when
-quantized) and manifest.json. The names, dtypes and shapes below are the contract; the
-exporter builds graphs to it and the runtime feeds them by it, so neither may hard-code
-a name of its own. Symbols in shapes: N frames, B batch, k segment length, K clip length,
-C feature width, D token width, J joints (21 per hand), Hn typed hands, T hand types,
-O objects, A actions, H, W the input size.
+quantized) and manifest.json. The graphs' names, dtypes and shapes (the contract) are
+their `GraphSpec`s in graph_spec.py, re-exported here; this module resolves them against
+a manifest.
 """
 from __future__ import annotations
 
@@ -19,6 +17,8 @@ from pathlib import Path, PureWindowsPath
 
 from .errors import FhtpError
 from .geometry import IntrinsicsError, intrinsics_from_dict
+from .graph_spec import (ENCODER, GLOBAL, GRAPHS, GRAPHS_BY_NAME, LOCAL, GraphSpec,  # noqa: F401 (the contract, re-exported)
+                         TensorSpec, graph_file)
 from .skeleton import BONES, HAND_NAMES, JOINT_NAMES, JOINTS_PER_HAND
 
 BUNDLE_FORMAT = "fhtp-bundle"
@@ -30,54 +30,7 @@ METADATA_KEY = "fhtp_manifest"  # the manifest (minus hashes) as JSON in each gr
 TEXT_TABLE_INITIALIZER = "hand_type_text_table"
 
 
-@dataclass(frozen=True)
-class TensorSpec:
-    name: str
-    dtype: str  # numpy dtype name: "uint8", "float32", "bool"
-    shape: tuple[str, ...]  # symbols, resolved against a manifest by `resolve_shape`
-
-
-@dataclass(frozen=True)
-class GraphSpec:
-    name: str  # "encoder", "local", "global"
-    file: str
-    inputs: tuple[TensorSpec, ...]
-    outputs: tuple[TensorSpec, ...]
-    optional_outputs: tuple[str, ...] = ()  # absent from models that lack the head
-
-
-ENCODER = GraphSpec(
-    "encoder", "encoder.onnx",
-    inputs=(TensorSpec("image", "uint8", ("N", "H", "W", "3")),),
-    outputs=(TensorSpec("feature", "float32", ("N", "C")),),
-)
-LOCAL = GraphSpec(
-    "local", "local.onnx",
-    inputs=(TensorSpec("feature", "float32", ("B", "k", "C")),
-            TensorSpec("valid", "bool", ("B", "k")),
-            TensorSpec("intrinsics", "float32", ("B", "3", "3"))),
-    outputs=(TensorSpec("joints2d", "float32", ("B", "k", "J", "2")),
-             TensorSpec("joints3d", "float32", ("B", "k", "J", "3")),
-             TensorSpec("object_prob", "float32", ("B", "k", "O")),
-             TensorSpec("hand_type_prob", "float32", ("B", "k", "Hn", "T")),
-             TensorSpec("token", "float32", ("B", "k", "D"))),
-    optional_outputs=("hand_type_prob",),
-)
-GLOBAL = GraphSpec(
-    "global", "global.onnx",
-    inputs=(TensorSpec("token", "float32", ("B", "K", "D")),
-            TensorSpec("valid", "bool", ("B", "K"))),
-    outputs=(TensorSpec("action_prob", "float32", ("B", "A")),),
-)
-GRAPHS = (ENCODER, LOCAL, GLOBAL)
-GRAPHS_BY_NAME = {g.name: g for g in GRAPHS}
 PRECISIONS = ("fp32", "int8")
-
-
-def graph_file(graph: str, precision: str = "fp32") -> str:
-    """File name of a graph in a bundle: encoder.onnx, encoder_int8.onnx, ..."""
-    base = GRAPHS_BY_NAME[graph].file
-    return base if precision == "fp32" else base.replace(".onnx", f"_{precision}.onnx")
 
 
 class BundleError(FhtpError, ValueError):

@@ -31,6 +31,12 @@ class FhtpError(Exception):
     exit_code = EXIT_ERROR
 
 
+class FhtpUsageError(FhtpError):
+    """Options that do not go together, found by library code: bad usage (exit 2) like click's own."""
+
+    exit_code = EXIT_USAGE
+
+
 def first_line(error: BaseException) -> str:
     """The error's message as one line (its type's name when it has none)."""
     text = str(error).strip()

@@ -224,10 +224,13 @@ def test_stage_shares_split_wall_time_and_keep_decode_apart():
     assert shares["decode_thread"] == pytest.approx(0.2)
 
 
-def test_manifest_costs_accept_flops_or_macs_and_need_all_three_graphs():
-    cost = {"encoder": {"flops": 10}, "local": {"macs": 3}, "global": {"flops": 4, "params": 2}}
-    assert costs_from_manifest(cost)["local"]["flops"] == 6
+def test_manifest_costs_are_read_in_the_exporters_spelling_and_need_all_three_graphs():
+    cost = {"encoder": {"flops": 10, "macs": 5, "params": 7, "per": "frame"}, "local": {"flops": 6, "macs": 3},
+            "global": {"flops": 4, "macs": 2, "params": 2}}
+    assert costs_from_manifest(cost) == {"encoder": {"flops": 10, "params": 7}, "local": {"flops": 6, "params": None},
+                                         "global": {"flops": 4, "params": 2}}
     assert costs_from_manifest({"encoder": {"flops": 10}}) is None
+    assert costs_from_manifest({**cost, "local": {"macs": 3}}) is None  # not a spelling the exporter writes
 
 
 def test_a_clip_that_is_not_a_video_is_refused_before_measuring(tmp_path, bundle):

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from support import small_config
-from fhtp.models.checkpoint import (CheckpointError, Labels, load_checkpoint, read_checkpoint_metadata,
-                                    save_checkpoint)
+from fhtp.models.checkpoint import (CheckpointError, Labels, load_checkpoint, random_init_checkpoint,
+                                    read_checkpoint_metadata, resolve_checkpoint, save_checkpoint)
 from fhtp.models.network import FHTP, random_text_table
 from fhtp.models.taxonomy import load_taxonomy
 
@@ -110,6 +110,27 @@ def test_a_foreign_safetensors_file_and_a_folder_are_refused(tmp_path):
         load_checkpoint(tmp_path / "plain.safetensors")
     with pytest.raises(CheckpointError, match="is a folder"):
         load_checkpoint(tmp_path)
+
+
+def test_a_run_folder_stands_for_its_best_checkpoint_and_the_log_says_so(tmp_path):
+    file = tmp_path / "model.safetensors"
+    assert resolve_checkpoint(file) == file
+    run = tmp_path / "run"
+    run.mkdir()
+    with pytest.raises(CheckpointError, match="is a folder without best.safetensors"):
+        resolve_checkpoint(run)
+    (run / "best.safetensors").write_bytes(b"")
+    said = []
+    assert resolve_checkpoint(run, log=said.append) == run / "best.safetensors"
+    assert said == [f"{run} is a run folder: using its best.safetensors"]
+
+
+def test_a_random_init_checkpoint_is_seeded_and_loads_nothing(tmp_path):
+    cfg = small_config().replace(backbone_pretrained=str(tmp_path / "absent.pth"))
+    a, b = random_init_checkpoint(cfg, seed=3), random_init_checkpoint(cfg, seed=3)
+    assert a.config.backbone_pretrained is None and not a.model.training
+    assert all(torch.equal(x, y) for x, y in zip(a.model.state_dict().values(), b.model.state_dict().values()))
+    assert a.labels == Labels.generic(a.config) and a.extra == {"random_init": True, "seed": 3}
 
 
 def test_a_checkpoint_whose_header_length_starts_like_a_pickle_still_loads(tmp_path):

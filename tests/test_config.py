@@ -25,10 +25,16 @@ def test_config_round_trips_through_json():
 
 
 def test_overrides_parse_types_and_lists():
-    cfg = preset_config("tiny").with_overrides(["d_model=64", "dropout=0.2", "global_cues=image,object",
+    cfg = preset_config("tiny").with_overrides(["d_model=64", "dropout=0.2", "global_cues=hand_feature,object",
                                                 "freeze_backbone_bn=true", "backbone_pretrained=none"])
-    assert cfg.d_model == 64 and cfg.dropout == 0.2 and cfg.global_cues == ("image", "object")
+    assert cfg.d_model == 64 and cfg.dropout == 0.2 and cfg.global_cues == ("hand_feature", "object")
     assert cfg.freeze_backbone_bn is True and cfg.backbone_pretrained is None
+
+
+def test_a_config_that_names_the_hand_feature_cue_image_still_loads():
+    old = {**preset_config("tiny").to_dict(), "global_cues": ["image", "object"]}  # the name before it was renamed
+    assert FHTPConfig.from_dict(old).global_cues == ("hand_feature", "object")
+    assert FHTPConfig.from_json(json.dumps(old)).to_dict()["global_cues"] == ["hand_feature", "object"]
 
 
 @pytest.mark.parametrize("override, field", [

@@ -8,6 +8,7 @@ covered), and a model without a hand-type head.
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import onnx
@@ -18,10 +19,11 @@ from click.testing import CliRunner
 
 from fhtp.export import ExportError, export_bundle
 from fhtp.export.cli import main as export_cli
+from fhtp.export.graphs import OPSET, graph_opset
 from fhtp.models.checkpoint import Labels, save_checkpoint
 from fhtp.models.taxonomy import load_taxonomy
 from fhtp.runtime.bundle import (GRAPHS, LOCAL, MANIFEST_NAME, METADATA_KEY, TEXT_TABLE_INITIALIZER, StreamSpec,
-                                 graph_file, load_manifest)
+                                 load_manifest)
 from test_export_support import briefly_trained, export_config, export_model, random_model
 
 ONNX_TYPES = {"uint8": onnx.TensorProto.UINT8, "float32": onnx.TensorProto.FLOAT, "bool": onnx.TensorProto.BOOL}
@@ -72,7 +74,7 @@ def test_graph_inputs_and_outputs_follow_the_contract_in_onnx(exported):
     manifest = exported.manifest
     for spec in GRAPHS:
         proto = onnx.load(str(exported.folder / spec.file))
-        assert proto.opset_import[0].version >= 17
+        assert graph_opset(proto) == manifest.versions["onnx_opset"] == OPSET
         onnx.checker.check_model(proto, full_check=True)
         for values, tensors in ((proto.graph.input, spec.inputs),
                                 (proto.graph.output, expected_outputs(spec, manifest.has_hand_type))):
@@ -228,6 +230,14 @@ def test_manifest_counts_flops_and_parameters_per_graph(one_hand):
     assert sum(cost[g]["params"] for g in cost) == sum(p.numel() for p in model.parameters())
 
 
+def test_fhtp_bench_counts_a_bundle_without_costs_with_the_exporters_counter(one_hand):
+    from fhtp.benchmarks.cost import bench_costs
+
+    counted = bench_costs(SimpleNamespace(cost={}), one_hand.model)
+    assert counted["source"].startswith("counted by fhtp-bench")
+    assert {g: e["flops"] for g, e in counted["graphs"].items()} == {g: e["flops"] for g, e in one_hand.manifest.cost.items()}
+
+
 def test_default_intrinsics_are_fpha_unless_the_checkpoint_says(one_hand, tmp_path):
     assert one_hand.manifest.default_intrinsics == {"fx": 1395.749023, "fy": 1395.749268, "cx": 935.732544,
                                                     "cy": 540.681030, "width": 1920, "height": 1080}
@@ -316,6 +326,16 @@ def test_verify_refuses_a_checkpoint_of_another_model(one_hand, tmp_path):
 def run_cli(args):
     result = CliRunner().invoke(export_cli, [str(a) for a in args])
     return result.exit_code, result.output
+
+
+def test_cli_exports_the_best_checkpoint_of_a_run_folder_and_says_so(one_hand, tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    save_checkpoint(run / "best.safetensors", one_hand.model, one_hand.labels, load_taxonomy())
+    code, out = run_cli([run, "--out", tmp_path / "bundle", "--no-parity"])
+    assert code == 0, out
+    assert f"{run} is a run folder: using its best.safetensors" in out
+    assert (tmp_path / "bundle" / MANIFEST_NAME).is_file()
 
 
 def test_cli_exports_a_checkpoint_and_prints_sizes_timings_and_next_steps(two_hands, tmp_path):

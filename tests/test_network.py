@@ -202,7 +202,7 @@ def test_removing_the_image_cue_cuts_f_h_from_the_action():
         for head in (m.pose_head[4], m.object_classifier, m.hand_type_classifier):
             head.weight.zero_()
 
-    for cues, reaches in ((("image", "pose", "object"), True), (("pose", "object"), False)):
+    for cues, reaches in ((("hand_feature", "pose", "object"), True), (("pose", "object"), False)):
         cfg = small_config(global_cues=cues)
         torch.manual_seed(0)
         model = FHTP(cfg).eval()

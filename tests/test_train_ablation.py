@@ -39,5 +39,5 @@ def test_every_setting_changes_the_model_config():
     configs = {s.key: base.replace(**s.overrides) for s in SETTINGS}
     assert configs["none"].has_hand_type_head is False
     assert [configs[k].hand_type_feature for k in ("aux", "probs", "text")] == ["aux", "probs", "text"]
-    for key, cue in (("text-no-image", "image"), ("text-no-pose", "pose"), ("text-no-object", "object")):
+    for key, cue in (("text-no-image", "hand_feature"), ("text-no-pose", "pose"), ("text-no-object", "object")):
         assert cue not in configs[key].global_cues and len(configs[key].global_cues) == 2

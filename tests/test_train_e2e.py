@@ -98,6 +98,14 @@ def test_fhtp_eval_reports_json_markdown_and_plots(trained_run, tree, tmp_path):
         assert (tmp_path / name).is_file()
 
 
+def test_fhtp_eval_of_a_run_folder_evaluates_its_best_checkpoint_and_says_so(trained_run, tree, tmp_path):
+    result = CliRunner().invoke(eval_main, [str(trained_run), "--data", "synth", "--root", str(tree), "--out",
+                                            str(tmp_path), "--workers", "0", "--threads", "1"])
+    assert result.exit_code == 0, result.output
+    assert f"{trained_run} is a run folder: using its best.safetensors" in result.stderr
+    assert json.loads((tmp_path / "metrics.json").read_text())["source"]["checkpoint"] == str(trained_run / "best.safetensors")
+
+
 def test_a_set_that_contradicts_the_data_is_one_line(tree, tmp_path):
     result = CliRunner().invoke(train_main, ["--preset", "tiny", "--data", "synth", "--root", str(tree), "--out",
                                              str(tmp_path / "r"), "--set", "num_actions=7"])

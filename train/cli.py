@@ -3,7 +3,7 @@
     fhtp-train --preset tiny --data synth --root /data/synth-fpha --out runs/tiny
     fhtp-train --out runs/tiny --resume --epochs 20
     torchrun --nproc_per_node 2 -m fhtp.train.cli --preset tiny --data synth --root ... --out ...
-    fhtp-eval runs/tiny/best.safetensors --data synth --root /data/synth-fpha --split test --out runs/tiny/eval
+    fhtp-eval runs/tiny --data synth --root /data/synth-fpha --split test --out runs/tiny/eval
 """
 from __future__ import annotations
 
@@ -190,10 +190,14 @@ def _label_sizes(cfg) -> dict:
 @click.option("--threads", type=click.IntRange(min=1), help="CPU threads for PyTorch (default: its own choice).")
 def eval_main(checkpoint, data_kind, root, split, out_dir, per_action, batch_size, workers, cache_dir, hand_type_labels,
               device, amp, threads):
-    """Evaluate CHECKPOINT (an fhtp .safetensors) on one split: JSON, Markdown and PNG plots."""
+    """Evaluate CHECKPOINT (an fhtp .safetensors, or a run folder: its best.safetensors) on one
+    split: JSON, Markdown and PNG plots."""
+    from fhtp.models.checkpoint import resolve_checkpoint
+
     _set_threads(threads)
     if not Path(root).is_dir():
         raise click.BadParameter(f"{root}: not a folder", param_hint="--root")
+    checkpoint = resolve_checkpoint(checkpoint, log=lambda line: click.echo(f"fhtp-eval: {line}", err=True))
     report, paths = evaluate_checkpoint(checkpoint, data_kind, root, split, out_dir=out_dir, per_action=per_action,
                                         batch_size=batch_size, workers=workers, cache_dir=cache_dir,
                                         hand_type_labels=hand_type_labels, device=device, amp=amp)

@@ -229,7 +229,7 @@ def official_config(layout: OfficialLayout, dataset: str, official_eval: bool = 
         global_layers=layout.global_layers, dropout=0.0,  # the official transformers are built with dropout 0.0
         segment_length=16, clip_length=128, spacing=2,
         num_hands=layout.num_hands, num_objects=layout.num_objects, num_actions=layout.num_actions,
-        global_cues=["image", "pose", "object"],
+        global_cues=["hand_feature", "pose", "object"],
     )
     if layout.kind == KIND_HTT:
         fields.update(hand_type_feature="none")

@@ -17,7 +17,9 @@ $(VENV)/.installed: pyproject.toml
 
 venv: $(VENV)/.installed
 
+# The linter first (pyproject.toml's [tool.ruff]): a finding fails the run before the tests start.
 test: venv
+	$(VENV)/bin/ruff check .
 	$(VENV)/bin/python -m pytest -q
 
 # `make demo`: a fresh virtual environment with the runtime only (no torch, no extras), then

@@ -276,7 +276,7 @@ def run_kernels(threads_list: list[int], quick: bool, log: Callable[[str], None]
             results.append(_time_openvino(name, precision, shape, ops, model, feed, ov_precision, threads, plan))
         for name, precision, shape, ops, model, feed in ort_kernels:
             session = _ort_session(model, threads)
-            lat = time_calls(lambda: session.run(None, feed), plan)
+            lat = time_calls(lambda s=session, f=feed: s.run(None, f), plan)
             results.append(KernelResult(name, precision, threads, shape, ops, ops / lat.min_ms / 1e6,
                                         ops / lat.median_ms / 1e6, f"onnxruntime {ort.__version__}", ORT_PATHS[name]))
             del session

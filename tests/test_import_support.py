@@ -343,7 +343,7 @@ def official_inputs(seed: int = 1, K: int = 8, H: int = 48, W: int = 64):
     x = torch.arange(256, dtype=torch.uint8)
     agree = x[x.float() * (1.0 / 255.0) == x.float().div(255)]
     frames = []
-    for t in range(K):
+    for _ in range(K):
         colour = torch.randint(0, len(agree) - 12, (3,), generator=g)
         frames.append(agree[colour + torch.randint(0, 12, (H, W, 3), generator=g)])
     frames = torch.stack(frames)[None]

@@ -186,7 +186,7 @@ def wrap_angles(shape: HandShape, radius_m: float, finger: int) -> tuple[float, 
     """
     _, _, _, bones = shape.bones()
     R = radius_m + shape.radii()[finger, 1]
-    alpha = [2.0 * np.arcsin(min(1.0, l / (2.0 * R))) for l in bones[finger - 1]]
+    alpha = [2.0 * np.arcsin(min(1.0, length / (2.0 * R))) for length in bones[finger - 1]]
     return alpha[0] / 2.0, (alpha[0] + alpha[1]) / 2.0, (alpha[1] + alpha[2]) / 2.0
 
 

@@ -15,7 +15,8 @@ import click
 from fhtp.runtime.bundle import PRECISIONS
 from fhtp.runtime.errors import FhtpCommand
 
-from .suite import BenchOptions, run_benchmark
+from .options import BenchOptions
+from .suite import run_benchmark
 
 
 def _command(ctx: click.Context) -> str:

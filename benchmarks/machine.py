@@ -4,10 +4,12 @@ which kernels ONNX Runtime and PyTorch pick, library versions, and the load aver
 a measurement that is reported, waited out)."""
 from __future__ import annotations
 
+import contextlib
 import os
 import platform
 import sys
 import time
+from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Callable
 
@@ -79,3 +81,48 @@ def wait_for_quiet(max_load: float, timeout_s: float, log: Callable[[str], None]
         time.sleep(min(poll_s, max(1.0, timeout_s - (time.monotonic() - start))))
         load = load_average()
     return {"load_average": list(load), "waited_s": round(time.monotonic() - start, 1), "quiet": load[0] <= max_load}
+
+
+# ---------------------------------------------------------------------- load while measuring
+def _system_busy_s() -> float | None:
+    """CPU seconds all cores spent busy since boot (/proc/stat; steal counts as busy)."""
+    try:
+        with open("/proc/stat", encoding="ascii") as f:
+            fields = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    user, nice, system, idle, iowait, irq, softirq, steal = (fields + [0] * 8)[:8]
+    return (user + nice + system + irq + softirq + steal) / os.sysconf("SC_CLK_TCK")
+
+
+def _own_cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+@dataclass
+class LoadMonitor:
+    """Per section: the load average when it began and the cores other processes kept
+    busy while it ran (system busy time minus this process and its finished children)."""
+
+    sections: list[dict] = field(default_factory=list)
+
+    @contextlib.contextmanager
+    def section(self, name: str, log: Callable[[str], None]):
+        log(f"[{name}]")
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+        busy0, own0, t0 = _system_busy_s(), _own_cpu_s(), time.monotonic()
+        try:
+            yield
+        finally:
+            wall = time.monotonic() - t0
+            busy1 = _system_busy_s()
+            foreign = None
+            if busy0 is not None and busy1 is not None and wall > 0:
+                foreign = max(0.0, ((busy1 - busy0) - (_own_cpu_s() - own0)) / wall)
+            self.sections.append({"section": name, "load_average_1min": round(load, 2), "wall_s": round(wall, 2),
+                                  "foreign_busy_cores": None if foreign is None else round(foreign, 2)})
+
+    def to_dict(self) -> dict:
+        foreign = [s["foreign_busy_cores"] for s in self.sections if s["foreign_busy_cores"] is not None]
+        return {"sections": self.sections, "max_foreign_cores": max(foreign) if foreign else None}

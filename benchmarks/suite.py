@@ -1,5 +1,7 @@
 """The whole benchmark: machine limit, per-graph latency, end to end, PyTorch baselines,
-scaling, then ratios and targets, written as bench.json + bench.md + plots.
+scaling, then ratios and targets, written as bench.json + bench.md + plots. Its parts:
+options.py (what to run), bundle_source.py (the bundle under test), machine.py (the
+machine and its load per section), targets.py (the targets table and its rows), report.py.
 
     report = run_benchmark(BenchOptions(model=Path("bundle/"), out=Path("bench/")))
 
@@ -8,26 +10,23 @@ manifest lacks costs, --preset) are skipped without it, and the report says so.
 """
 from __future__ import annotations
 
-import contextlib
 import datetime as dt
-import math
-import os
 import tempfile
-import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from fhtp.runtime.bundle import BundleError, Manifest, graph_file, load_manifest
-from fhtp.runtime.errors import FhtpError, FhtpUsageError
+from fhtp.runtime.bundle import Manifest, graph_file
 
+from .bundle_source import BenchBundle, have_torch
 from .cost import bench_costs
 from .endtoend import EngineRun, EngineRunError, render_clip, run_engine
 from .graphs import GraphTiming, bench_graphs
-from .machine import describe_machine, usable_cores, wait_for_quiet
+from .machine import LoadMonitor, describe_machine, wait_for_quiet
+from .options import BenchError, BenchOptions, Plans
 from .peak import peak_section, run_kernels
 from .profile import profile_graphs
 from .report import write_report
+from .targets import finite, targets
 from .timing import TimingPlan
 
 REPORT_VERSION = 1
@@ -37,130 +36,7 @@ INT8_OPS = frozenset({"QLinearConv", "QLinearMatMul", "MatMulInteger", "ConvInte
                       "QuantizeLinear", "MatMulIntegerToFloat", "QGemm"})
 
 
-class BenchError(FhtpError, RuntimeError):
-    """Bad input to the benchmark (bundle, preset, options); the message is one line."""
-
-
-@dataclass
-class BenchOptions:
-    """What to benchmark and how.
-
-    model: a bundle folder, or preset: a preset name exported random-init (needs torch).
-    checkpoint: weights for the PyTorch baselines (default: random init of the bundle's config).
-    threads: intra-op threads of the end-to-end, baseline and scaling runs (default
-    min(2, cores)); the per-graph tables are timed at 1, 2 and this.
-    micro_batch: the encoder's second batch size in the per-graph table; engine_micro_batch:
-    the engine's micro-batch in the end-to-end runs. precisions: None = every one the
-    bundle has. clip: a video for the end-to-end runs (default: one rendered at twice the
-    input size, 30 fps). engines: "ort" and/or "openvino", measured side by side (OpenVINO
-    at fp32, bf16 and, where the bundle has INT8 graphs, int8). max_load / wait_quiet_s: wait (at most wait_quiet_s; default 0 in quick mode,
-    600 s otherwise) for the 1-minute load average to fall to max_load before starting.
-    """
-
-    out: Path
-    model: Path | None = None
-    preset: str | None = None
-    checkpoint: Path | None = None
-    quick: bool = False
-    threads: int | None = None
-    micro_batch: int = 4
-    engine_micro_batch: int = 1
-    precisions: tuple[str, ...] | None = None
-    int8: bool = True
-    spinning: bool = False
-    clip: Path | None = None
-    engines: tuple[str, ...] = ("ort",)
-    max_load: float = 0.7
-    wait_quiet_s: float | None = None
-    command: str = "fhtp-bench"
-
-    def __post_init__(self):
-        if (self.model is None) == (self.preset is None):
-            raise FhtpUsageError("give exactly one of --model BUNDLE or --preset NAME")
-
-    @property
-    def main_threads(self) -> int:
-        return self.threads or min(2, usable_cores())
-
-    @property
-    def threads_list(self) -> list[int]:
-        return sorted({1, 2, self.main_threads})
-
-
-@dataclass
-class Plans:
-    graphs: TimingPlan
-    reference: TimingPlan
-    window: TimingPlan
-    scaling: TimingPlan
-    clip_seconds: float
-    profile_runs: int
-
-    @classmethod
-    def for_mode(cls, quick: bool) -> "Plans":
-        if quick:
-            return cls(TimingPlan(2, 10, 60, 0.15), TimingPlan(1, 5, 30, 0.1), TimingPlan(1, 2, 3, 0.0),
-                       TimingPlan(2, 8, 40, 0.1), 2.0, 3)
-        return cls(TimingPlan(5, 30, 300, 3.0), TimingPlan(3, 20, 200, 2.0), TimingPlan(1, 3, 5, 0.0),
-                   TimingPlan(3, 20, 200, 2.0), 20.0, 20)
-
-
-# ---------------------------------------------------------------------- load tracking
-def _system_busy_s() -> float | None:
-    """CPU seconds all cores spent busy since boot (/proc/stat; steal counts as busy)."""
-    try:
-        with open("/proc/stat", encoding="ascii") as f:
-            fields = [int(x) for x in f.readline().split()[1:]]
-    except (OSError, ValueError):
-        return None
-    user, nice, system, idle, iowait, irq, softirq, steal = (fields + [0] * 8)[:8]
-    return (user + nice + system + irq + softirq + steal) / os.sysconf("SC_CLK_TCK")
-
-
-def _own_cpu_s() -> float:
-    t = os.times()
-    return t.user + t.system + t.children_user + t.children_system
-
-
-@dataclass
-class LoadMonitor:
-    """Per section: the load average when it began and the cores other processes kept
-    busy while it ran (system busy time minus this process and its finished children)."""
-
-    sections: list[dict] = field(default_factory=list)
-
-    @contextlib.contextmanager
-    def section(self, name: str, log: Callable[[str], None]):
-        log(f"[{name}]")
-        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
-        busy0, own0, t0 = _system_busy_s(), _own_cpu_s(), time.monotonic()
-        try:
-            yield
-        finally:
-            wall = time.monotonic() - t0
-            busy1 = _system_busy_s()
-            foreign = None
-            if busy0 is not None and busy1 is not None and wall > 0:
-                foreign = max(0.0, ((busy1 - busy0) - (_own_cpu_s() - own0)) / wall)
-            self.sections.append({"section": name, "load_average_1min": round(load, 2), "wall_s": round(wall, 2),
-                                  "foreign_busy_cores": None if foreign is None else round(foreign, 2)})
-
-    def to_dict(self) -> dict:
-        foreign = [s["foreign_busy_cores"] for s in self.sections if s["foreign_busy_cores"] is not None]
-        return {"sections": self.sections, "max_foreign_cores": max(foreign) if foreign else None}
-
-
 # ---------------------------------------------------------------------- helpers
-def _have_torch() -> bool:
-    try:
-        import torch  # noqa: F401
-
-        import fhtp.models.network  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def _graph_is_quantized(path: Path) -> bool | None:
     """Whether a graph holds integer ops (None: the onnx package is not there to look)."""
     try:
@@ -171,65 +47,7 @@ def _graph_is_quantized(path: Path) -> bool | None:
     return any(node.op_type in INT8_OPS for node in proto.graph.node)
 
 
-def _finite(x) -> float | None:
-    return x if isinstance(x, (int, float)) and math.isfinite(x) else None
-
-
-def _target(name: str, wanted: str, measured: str, met: bool | None, value: float | None = None,
-            note: str = "") -> dict:
-    return {"name": name, "wanted": wanted, "measured": measured, "met": met, "value": _finite(value), "note": note}
-
-
 # ---------------------------------------------------------------------- the run
-class _Bundle:
-    """The bundle under test, exported into a temporary folder for --preset."""
-
-    def __init__(self, options: BenchOptions, log: Callable[[str], None]):
-        self._tmp: tempfile.TemporaryDirectory | None = None
-        self.model = None  # the torch model, when this run made it
-        self.export_s: float | None = None
-        if options.model is not None:
-            self.folder = Path(options.model)
-            try:
-                self.manifest = load_manifest(self.folder, verify=True)
-            except BundleError as e:
-                raise BenchError(str(e)) from None
-            self.description = f"bundle {self.folder} ({self.manifest.config.get('preset')}, " \
-                               f"{self.manifest.config.get('backbone')})"
-            return
-        if not _have_torch():
-            raise BenchError(f"--preset {options.preset}: exporting a random-init bundle needs torch "
-                             "(pip install 'fhtp[train]'), or pass --model BUNDLE")
-        from fhtp.export import ExportError, export_bundle
-        from fhtp.models.checkpoint import random_init_checkpoint
-        from fhtp.models.config import ConfigError, preset_config
-
-        try:
-            cfg = preset_config(options.preset)
-        except ConfigError as e:
-            raise BenchError(f"--preset: {e}") from None
-        self._tmp = tempfile.TemporaryDirectory(prefix="fhtp-bench-bundle-")
-        self.folder = Path(self._tmp.name) / f"{options.preset}-random"
-        ckpt = random_init_checkpoint(cfg)
-        self.model = ckpt.model
-        log(f"exporting a random-init {options.preset} bundle{' (FP32 + INT8)' if options.int8 else ''} "
-            f"into {self.folder} ...")
-        t0 = time.perf_counter()
-        try:
-            export_bundle(ckpt.model, ckpt.labels, ckpt.taxonomy, self.folder,
-                          int8=options.int8, check_parity=False, log=lambda line: None)
-        except ExportError as e:
-            raise BenchError(f"--preset {options.preset}: export failed: {e}") from None
-        self.export_s = time.perf_counter() - t0
-        log(f"exported in {self.export_s:.0f} s")
-        self.manifest = load_manifest(self.folder, verify=True)
-        self.description = f"random-init {options.preset} ({cfg.backbone})"
-
-    def close(self) -> None:
-        if self._tmp is not None:
-            self._tmp.cleanup()
-
-
 def run_benchmark(options: BenchOptions, log: Callable[[str], None] = print) -> dict:
     """Run every section and write the report into options.out; returns the report."""
     plans = Plans.for_mode(options.quick)
@@ -238,14 +56,14 @@ def run_benchmark(options: BenchOptions, log: Callable[[str], None] = print) -> 
     wait = options.wait_quiet_s if options.wait_quiet_s is not None else (0.0 if options.quick else 600.0)
     quiet = wait_for_quiet(options.max_load, wait, log)
     machine = describe_machine()
-    bundle = _Bundle(options, log)
+    bundle = BenchBundle(options, log)
     try:
         return _run(options, plans, machine, quiet, bundle, log)
     finally:
         bundle.close()
 
 
-def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle: _Bundle,
+def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle: BenchBundle,
          log: Callable[[str], None]) -> dict:
     manifest: Manifest = bundle.manifest
     folder = bundle.folder
@@ -259,7 +77,7 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
     monitor = LoadMonitor()
     skipped: list[str] = []
     samples: dict[str, list[float]] = {}
-    torch_ok = _have_torch()
+    torch_ok = have_torch()
     if not torch_ok:
         skipped.append("PyTorch baselines, scaling and FLOP counting (when the manifest has no costs): torch is not installed")
 
@@ -376,7 +194,7 @@ def _run(options: BenchOptions, plans: Plans, machine: dict, quiet: dict, bundle
                      "spinning": options.spinning, "ort": ort,
                      "timing": {k: v.__dict__ for k, v in plans.__dict__.items() if isinstance(v, TimingPlan)}},
         "bundle": {"path": str(options.model) if options.model else None, "preset": options.preset,
-                   "description": bundle.description, "export_s": _finite(bundle.export_s),
+                   "description": bundle.description, "export_s": finite(bundle.export_s),
                    "input": f"{manifest.input.width}x{manifest.input.height}",
                    "k": manifest.stream.segment_length, "K": manifest.stream.clip_length,
                    "spacing": manifest.stream.spacing, "precisions": manifest.precisions,
@@ -633,156 +451,3 @@ def _scaling_entry(p, timings, manifest: Manifest, T: int) -> dict:
         if enc and loc:
             d["update_ms"] = round(k * enc.latency.median_ms + loc.latency.median_ms + p.latency.median_ms, 3)
     return d
-
-
-def _graph_note(report: dict, graph: str, precision: str, median_ms: float) -> str:
-    prof = report.get("profile", {}).get("graphs", {}).get(f"{graph}_{precision}")
-    if not prof:
-        return ""
-    top = ", ".join(f"{o['op']} {100 * o['share']:.0f} %" for o in prof["ops"][:3])
-    convs = "; ".join(f"{c['kernel']} convs {100 * c['share']:.0f} % of the time at {c['achieved_gops']:.0f} G(FL)OP/s"
-                      for c in prof.get("convs", [])[:3] if c.get("achieved_gops"))
-    return (f"ORT kernel time {prof['kernel_ms_per_call']:.1f} ms of the {median_ms:.1f} ms median; {top}"
-            + (f"; {convs}" if convs else ""))
-
-
-def _shares_note(r: dict) -> str:
-    sh = r["stage_shares"]
-    return (f"wall time: encoder {100 * sh['encoder']:.0f} %, local {100 * sh['local']:.0f} %, global "
-            f"{100 * sh['global']:.0f} %, other {100 * sh['other']:.0f} %; the decode thread, on the same cores, "
-            f"was busy {100 * sh['decode_thread']:.0f} % of it")
-
-
-def targets(report: dict, T: int) -> list[dict]:
-    """The issue's targets, each with what was measured, whether it was met, and a note
-    on what dominates (from the profile, stage shares and cold-start split)."""
-    out = []
-    by = {(g["graph"], g["precision"], g["threads"], g["batch"]): g for g in report["graphs"] if g.get("engine") == "ort"}
-    ort_file = [r for r in report["end_to_end"]["file"] if r.get("engine", "ort") == "ort"]
-    for precision, wanted in (("fp32", 0.85), ("int8", 0.60)):
-        g = by.get(("encoder", precision, T, 1))
-        if g is None:
-            continue
-        share = g.get("share_of_limit")
-        extra = ""
-        if g.get("share_of_best_int8") is not None:
-            extra = f"; {100 * g['share_of_best_int8']:.0f} % of the best INT8 kernel ({g['best_int8_kernel']})"
-        out.append(_target(f"encoder {precision.upper()} share of the measured limit ({T} threads)",
-                           f">= {100 * wanted:.0f} %" + (" (stretch 80 %)" if precision == "int8" else ""),
-                           "–" if share is None else
-                           f"{100 * share:.0f} % ({g['achieved_gops']:.0f} of {g['limit_gops']:.0f} G(FL)OP/s, "
-                           f"{g.get('limit_kernel')}){extra}",
-                           None if share is None else share >= wanted, share,
-                           _graph_note(report, "encoder", precision, g["median_ms"])))
-    for r in ort_file:
-        share = r.get("bound_share")
-        out.append(_target(f"engine {r['precision'].upper()} sampled-frame throughput vs the encoder-only bound",
-                           ">= 90 %", "–" if share is None else
-                           f"{100 * share:.0f} % ({r['sampled_fps']:.1f} of {r['encoder_bound_fps']:.1f} fps)",
-                           None if share is None else share >= 0.9, share,
-                           _shares_note(r) + (f"; {100 * r['in_run_bound_share']:.0f} % of the bound set by the "
-                                              f"engine's own encoder calls in this run"
-                                              if r.get("in_run_bound_share") else "")))
-    gains = "; ".join(f"{k.split(' (')[0].replace('_', ' ')} {v:.1f}x" for k, v in
-                      report["baselines"].get("gains", {}).items() if v)
-    for row in report["baselines"]["ratios"]:
-        if row["pipeline"].startswith("engine end to end") and row.get("engine", "ort") == "ort" \
-                and row.get("speedup_vs_whole_window") is not None:
-            s = row["speedup_vs_whole_window"]
-            out.append(_target(f"cost per action update vs the whole-window PyTorch reference "
-                               f"({row['pipeline'].split('(')[0].strip()})", ">= 25x lower",
-                               f"{s:.1f}x lower ({row['update_ms']:.0f} ms vs "
-                               f"{report['baselines']['ratios'][0]['update_ms']:.0f} ms)", s >= 25, s,
-                               f"gains: {gains}" if gains else ""))
-    for r in ort_file:
-        limit = 250 if r["precision"] == "fp32" else 150
-        out.append(_target(f"peak RSS {r['precision'].upper()} (engine process)", f"<= {limit} MB",
-                           f"{r['peak_rss_mb']:.0f} MB", r["peak_rss_mb"] <= limit, r["peak_rss_mb"],
-                           (f"{r['rss_after_load_mb']:.0f} MB after loading the bundle; " if r.get("rss_after_load_mb") else "")
-                           + f"graph files {report['bundle']['graph_mb'].get(r['precision'], 0):.0f} MB on disk"))
-    sliding = next((c for c in report["end_to_end"]["cold_start"] if "sliding" in c["run"]), None)
-    for c in report["end_to_end"]["cold_start"]:
-        if not c["run"].startswith("file") or c.get("engine", "ort") != "ort":
-            continue
-        v = c.get("first_result")
-        note = "" if v is None else (
-            f"imports {c['interpreter_and_imports']:.2f} s, bundle load {c['bundle_loaded'] - c['interpreter_and_imports']:.2f} s, "
-            f"streaming to the first result {v - c['bundle_loaded']:.2f} s (segment mode waits for k="
-            f"{report['bundle']['k']} sampled frames)")
-        if sliding and sliding.get("first_result") is not None:
-            note += f"; sliding pose mode ({sliding['precision'].upper()}, live): first result at {sliding['first_result']:.2f} s"
-        out.append(_target(f"first result after process start ({c['precision'].upper()}, file, segment mode)",
-                           "<= 1.5 s", "–" if v is None else f"{v:.2f} s", None if v is None else v <= 1.5, v, note))
-    for r in report["end_to_end"]["live"]:
-        if r["precision"] == "int8" and r["pose_mode"] == "segment" and r.get("engine", "ort") == "ort":
-            load = r["cpu_load_of_machine"]
-            out.append(_target(f"30 fps source at spacing {report['bundle']['spacing']}, INT8: CPU load", "< 40 %",
-                               f"{100 * load:.0f} % of the machine, dropped {r['frames']['dropped']} frames",
-                               load < 0.4, load, f"{r['sampled_fps']:.1f} sampled frames/s processed"))
-    out += openvino_targets(report, T)
-    return out
-
-
-def openvino_targets(report: dict, T: int) -> list[dict]:
-    """Issue 14's targets for the OpenVINO engine (empty when it was not measured)."""
-    out = []
-    ov = {(g["graph"], g["precision"]): g for g in report["graphs"]
-          if g.get("engine") == "openvino" and g["threads"] == T and g["batch"] == 1}
-    if not ov:
-        return out
-    ort = {(g["graph"], g["precision"]): g for g in report["graphs"]
-           if g.get("engine") == "ort" and g["threads"] == T and g["batch"] == 1}
-    prof = report.get("profile", {}).get("graphs", {})
-    for precision, limit in (("int8", 4.0), ("bf16", 7.0)):
-        g = ov.get(("encoder", precision))
-        if g is None:
-            continue
-        p = prof.get(f"openvino encoder_{precision}") or {}
-        kernels = ", ".join(f"{k['kernel']} {100 * k['share']:.0f} %" for k in p.get("kernels", [])[:3])
-        slow = "; ".join(f"{x['op']} ({x['kernel']}) {x['ms_per_call']:.2f} ms" for x in p.get("slowest_not_amx", [])[:2])
-        base = ort.get(("encoder", "fp32"))
-        note = (f"OpenVINO counters: {p['kernel_ms_per_call']:.1f} ms of layer time, AMX kernels "
-                f"{100 * p['amx_share']:.0f} %: {kernels}" + (f"; not on AMX: {slow}" if slow else "")) if p else ""
-        if g.get("share_of_limit") is not None:
-            note += f"; {100 * g['share_of_limit']:.0f} % of {g['limit_kernel']}"
-        if base:
-            note += f"; ORT FP32 {base['median_ms']:.1f} ms in the same rounds"
-        out.append(_target(f"OpenVINO encoder {precision.upper()} per frame ({T} threads, batch 1, median)",
-                           f"<= {limit:.1f} ms", f"{g['median_ms']:.2f} ms (p95 {g['p95_ms']:.2f})",
-                           g["median_ms"] <= limit, g["median_ms"], note))
-    for r in report["end_to_end"]["file"]:
-        if r.get("engine") != "openvino" or not r.get("pipeline_bound"):
-            continue
-        b = r["pipeline_bound"]
-        share = r["pipeline_bound_share"]
-        out.append(_target(f"engine OpenVINO {r['precision'].upper()} file throughput vs min(inference, decode) bound",
-                           ">= 90 %", f"{100 * share:.0f} % ({r['sampled_fps']:.1f} of {b['fps']:.1f} fps, bound by "
-                           f"{b['bound_by']}: inference {b.get('inference_fps', 0):.1f}, decode "
-                           f"{b.get('decode_fps', 0):.1f} fps)", share >= 0.9, share, _shares_note(r)))
-    for row in report["baselines"]["ratios"]:
-        if row.get("engine") == "openvino" and row.get("precision") == "int8" \
-                and row["pipeline"].startswith("engine end to end") and row.get("speedup_vs_whole_window"):
-            s = row["speedup_vs_whole_window"]
-            out.append(_target("cost per action update vs the whole-window PyTorch reference (OpenVINO INT8, end to end)",
-                               ">= 100x lower", f"{s:.1f}x lower ({row['update_ms']:.0f} ms vs "
-                               f"{report['baselines']['ratios'][0]['update_ms']:.0f} ms)", s >= 100, s))
-    for name, a in report.get("agreement", {}).items():
-        if not name.startswith("openvino"):
-            continue
-        f = a["figures"]
-        if "action_agreement" not in f:
-            out.append(_target(f"agreement with FP32 ORT ({name})", "recorded at export", "not measured", False, None,
-                               a.get("refused_at_run_time") or ""))
-            continue
-        measured = (f"action {100 * f['action_agreement']:.1f} %, hand type "
-                    f"{100 * (f.get('hand_type_agreement') or 1):.1f} %, joints {f['joints_mean_diff_mm']:.2f} mm")
-        wanted = ">= 99 %, >= 99 %, <= 1 mm" if "bf16" in name else "as ORT INT8 (2 points, 1 mm margin)"
-        out.append(_target(f"agreement with FP32 ORT ({name})", wanted, measured, a["refused_at_run_time"] is None, None,
-                           a["refused_at_run_time"] or "within the bound the runtime enforces"))
-    for r in report["end_to_end"]["live"]:
-        if r.get("engine") == "openvino" and r["precision"] == "int8" and r["pose_mode"] == "segment":
-            load = r["cpu_load_of_machine"]
-            out.append(_target(f"30 fps source at spacing {report['bundle']['spacing']}, OpenVINO INT8: CPU load",
-                               "<= 15 %", f"{100 * load:.0f} % of the machine, dropped {r['frames']['dropped']} frames",
-                               load <= 0.15, load, f"{r['sampled_fps']:.1f} sampled frames/s processed"))
-    return out

@@ -233,6 +233,20 @@ def test_manifest_costs_are_read_in_the_exporters_spelling_and_need_all_three_gr
     assert costs_from_manifest({**cost, "local": {"macs": 3}}) is None  # not a spelling the exporter writes
 
 
+def test_a_target_is_judged_by_its_row_in_the_targets_table(monkeypatch):
+    from fhtp.benchmarks import targets as T
+
+    report = {"graphs": [], "baselines": {"ratios": []}, "bundle": {"k": 16, "spacing": 2},
+              "end_to_end": {"file": [], "live": [], "cold_start": [
+                  {"run": "file, segment", "engine": "ort", "precision": "fp32", "first_result": 1.2,
+                   "interpreter_and_imports": 0.3, "bundle_loaded": 0.5}]}}
+    (row,) = T.targets(report, 2)
+    assert (row["key"], row["wanted"], row["value"], row["met"]) == ("first_result_s", "<= 1.5 s", 1.2, True)
+    monkeypatch.setitem(T.TARGETS, "first_result_s", T.Target("<= 1.0 s", "<=", 1.0))
+    (row,) = T.targets(report, 2)
+    assert (row["wanted"], row["met"]) == ("<= 1.0 s", False)
+
+
 def test_a_clip_that_is_not_a_video_is_refused_before_measuring(tmp_path, bundle):
     fake = tmp_path / "clip.mp4"
     fake.write_text("not a video")

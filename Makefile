@@ -31,9 +31,10 @@ demo:
 	$(DEMO_VENV)/bin/python -m pip install -q .
 	$(DEMO_VENV)/bin/fhtp-run --out runs/demo --video runs/demo/demo.mp4 --overwrite
 
-# `make demo-model`: rebuild the shipped demo model and sample clip exactly (about an hour on
-# 2 cores: generation ~17 min, training ~40 min (16 epochs, twice the tiny preset's 8),
-# export under a minute).
+# `make demo-model`: rebuild the shipped demo model and sample clip exactly, then the figures
+# in docs/ (learning curves, a contact sheet of the demo clip with predictions drawn).
+# Generation ~6 min, training ~50-80 min on 2 cores (the tiny preset's 20 epochs: 7 on
+# single frames, 13 on clips), export ~2 min.
 DEMO_DATA ?= runs/demo-data
 DEMO_RUN ?= runs/demo-model
 demo-model: venv
@@ -41,10 +42,13 @@ demo-model: venv
 		--sequences-per-action 5 --frame-size 480x270 --seed 0 --workers 2 --overwrite
 	rm -rf $(DEMO_RUN)
 	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(DEMO_DATA) --cache-dir $(DEMO_DATA)-cache \
-		--out $(DEMO_RUN) --seed 0 --epochs 16 --lr-step 12 --no-progress
+		--out $(DEMO_RUN) --seed 0 --no-progress
 	$(VENV)/bin/fhtp-export $(DEMO_RUN)/best.safetensors --out runtime/demo/bundle --int8 --force
 	$(VENV)/bin/python -m fhtp.train.synth.video runtime/demo/sample.mp4 \
 		--actions open_juice_bottle,pour_juice_bottle,drink_soda_can --seed 1 --subject 1
+	$(VENV)/bin/python -m fhtp.train.curves $(DEMO_RUN) docs/learning_curves.png --title "tiny preset on the generated FPHA benchmark"
+	$(VENV)/bin/fhtp-run --out runs/demo-sheet --video runs/demo-sheet/demo.mp4 --overwrite
+	$(VENV)/bin/python -m fhtp.runtime.contact_sheet runs/demo-sheet/demo.mp4 docs/demo_contact_sheet.png --frames 12
 
 clean:
 	rm -rf $(VENV) $(DEMO_VENV) build *.egg-info .pytest_cache

@@ -1,5 +1,5 @@
-"""Two processes on the CPU (gloo) through torchrun and fhtp-train: the run trains and both
-ranks hold bit-identical weights after every epoch."""
+"""Two processes on the CPU (gloo) through torchrun and fhtp-train: the run trains (a
+single-frame epoch, then clip epochs) and both ranks hold bit-identical weights after every epoch."""
 from __future__ import annotations
 
 import json
@@ -18,7 +18,7 @@ def test_two_gloo_processes_train_and_agree_on_the_weights(tmp_path_factory, tmp
     out = tmp_path / "ddp"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
            "-m", "fhtp.train.cli", "--preset", "tiny", "--data", "synth", "--root", str(tree), "--out", str(out),
-           "--epochs", "3", "--batch-size", "2", "--workers", "0", "--lr", "1e-3", "--threads", "1", "--no-progress"]
+           "--epochs", "4", "--frame-epochs", "1", "--batch-size", "2", "--workers", "0", "--lr", "1e-3", "--threads", "1", "--no-progress"]
     for s in SMALL_SETS:
         cmd += ["--set", s]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -26,13 +26,14 @@ def test_two_gloo_processes_train_and_agree_on_the_weights(tmp_path_factory, tmp
     assert proc.returncode == 0, proc.stderr[-3000:]
 
     lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [line["epoch"] for line in lines] == [1, 2, 3]
+    assert [line["epoch"] for line in lines] == [1, 2, 3, 4]
+    assert [line["stage"] for line in lines] == ["frames", "clips", "clips", "clips"]
     for line in lines:
         assert line["world_size"] == 2
         assert len(line["weights_sha256"]) == 2 and len(set(line["weights_sha256"])) == 1
     # 36 training clips shared by 2 ranks at 2 clips per step: 9 steps per rank and epoch.
-    assert lines[0]["steps"] == 9
-    assert lines[-1]["train"]["total"] < lines[0]["train"]["total"]
+    assert lines[1]["steps"] == 9
+    assert lines[-1]["train"]["total"] < lines[1]["train"]["total"]
 
     # The checkpoint rank 0 wrote is the weights both ranks agreed on.
     from fhtp.models.checkpoint import load_checkpoint

@@ -127,7 +127,7 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
         preset_train = train_preset(preset)
         if epochs is not None and frame_epochs is None:
             # --epochs alone keeps the preset's share of single-frame epochs.
-            cli_train["frame_epochs"] = round(preset_train.frame_epochs * epochs / preset_train.epochs)
+            cli_train["frame_epochs"] = int(preset_train.frame_epochs * epochs / preset_train.epochs)
         train_cfg = preset_train.replace(**cli_train)
         spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir, hand_type_labels=hand_type_labels)
     if not spec.data or not spec.root:

@@ -98,7 +98,7 @@ class TrainConfig:
 TRAIN_PRESETS: dict[str, dict] = {
     "paper-fpha": {"channels_last": True, "amp": True},
     "paper-h2o": {"channels_last": True, "amp": True},
-    "tiny": {"epochs": 24, "frame_epochs": 8, "batch_size": 4, "workers": 1, "lr": 1e-3, "schedule": "cosine",
+    "tiny": {"epochs": 20, "frame_epochs": 7, "batch_size": 4, "workers": 1, "lr": 1e-3, "schedule": "cosine",
              "warmup_epochs": 0.5, "ema_decay": 0.998, "channels_last": True},
 }
 

@@ -30,8 +30,20 @@ def missing_file_args(name, tmp):
     }[name], absent
 
 
+def command(name):
+    """The click command behind an entry point. fhtp-run's entry point is a thin launcher
+    (runtime/launch.py: a Ctrl-C while the heavy imports load is one line) around
+    fhtp.runtime.cli:main."""
+    loaded = COMMANDS[name].load()
+    if name == "fhtp-run" and COMMANDS[name].value == "fhtp.runtime.launch:main":
+        from fhtp.runtime.cli import main
+
+        return main
+    return loaded
+
+
 def invoke(name, args):
-    return CliRunner().invoke(COMMANDS[name].load(), [str(a) for a in args])
+    return CliRunner().invoke(command(name), [str(a) for a in args])
 
 
 def assert_one_error_line(result, name, code, needle):
@@ -49,8 +61,8 @@ def test_the_seven_documented_commands_are_installed():
 
 @pytest.mark.parametrize("name", sorted(COMMANDS))
 def test_every_command_uses_the_one_line_command_class(name):
-    command = COMMANDS[name].load()
-    assert isinstance(command, FhtpCommand) and command.name == name
+    cmd = command(name)
+    assert isinstance(cmd, FhtpCommand) and cmd.name == name
 
 
 @pytest.mark.parametrize("name", sorted(COMMANDS))

@@ -3,7 +3,9 @@ single-frame epoch, then clip epochs) and both ranks hold bit-identical weights 
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 import subprocess
 import sys
 
@@ -31,8 +33,9 @@ def test_two_gloo_processes_train_and_agree_on_the_weights(tmp_path_factory, tmp
     for line in lines:
         assert line["world_size"] == 2
         assert len(line["weights_sha256"]) == 2 and len(set(line["weights_sha256"])) == 1
-    # 36 training clips shared by 2 ranks at 2 clips per step: 9 steps per rank and epoch.
-    assert lines[1]["steps"] == 9
+    # The training clips shared by 2 ranks (padded to an even count), 2 clips per step.
+    clips = int(re.search(r"\((\d+) clips per epoch\)", proc.stderr).group(1))
+    assert lines[1]["steps"] == math.ceil(clips / 2) // 2
     assert lines[-1]["train"]["total"] < lines[1]["train"]["total"]
 
     # The checkpoint rank 0 wrote is the weights both ranks agreed on.

@@ -33,8 +33,9 @@ demo:
 
 # `make demo-model`: rebuild the shipped demo model and sample clip exactly, then the figures
 # in docs/ (learning curves, a contact sheet of the demo clip with predictions drawn).
-# Generation ~6 min, training ~50-80 min on 2 cores (the tiny preset's 20 epochs: 7 on
-# single frames, 13 on clips), export ~2 min.
+# Generation ~6 min, training ~55 min on 2 quiet cores (the tiny preset's 20 epochs: 7 on
+# single frames, 13 on clips; channels-last and one thread as the shipped model was made),
+# export ~2 min.
 DEMO_DATA ?= runs/demo-data
 DEMO_RUN ?= runs/demo-model
 demo-model: venv
@@ -42,7 +43,7 @@ demo-model: venv
 		--sequences-per-action 5 --frame-size 480x270 --seed 0 --workers 2 --overwrite
 	rm -rf $(DEMO_RUN)
 	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(DEMO_DATA) --cache-dir $(DEMO_DATA)-cache \
-		--out $(DEMO_RUN) --seed 0 --no-progress
+		--out $(DEMO_RUN) --seed 0 --channels-last --threads 1 --no-progress
 	$(VENV)/bin/fhtp-export $(DEMO_RUN)/best.safetensors --out runtime/demo/bundle --int8 --force
 	$(VENV)/bin/python -m fhtp.train.synth.video runtime/demo/sample.mp4 \
 		--actions open_juice_bottle,pour_juice_bottle,drink_soda_can --seed 1 --subject 1

@@ -26,15 +26,6 @@ def _set_threads(threads: int | None) -> None:
         torch.set_num_threads(threads)
 
 
-def training_threads() -> int:
-    """fhtp-train's default intra-op threads on a CPU: one core is left to the data loader's
-    workers. On 2 cores one compute thread is also far steadier under other load: each of a
-    small model's thousands of ops per step ends in a barrier, which waits for a descheduled
-    second thread (train_throughput measured 190 vs 25 frames/s with other jobs running)."""
-    import os
-
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, cores - 1)
 
 
 def _device(name: str):
@@ -73,7 +64,8 @@ def _device(name: str):
               help="How many of the epochs are the single-frame stage that comes first (default: the preset's).")
 @click.option("--seed", type=int, help="Seed of initialisation, data order and augmentation.")
 @click.option("--threads", type=click.IntRange(min=1),
-              help="CPU threads per process for PyTorch (default on a CPU: its cores minus one, for the loader).")
+              help="CPU threads per process for PyTorch (default: its own choice, every core; on cores shared "
+                   "with other jobs --threads 1 is far faster, see the README).")
 @click.option("--no-progress", is_flag=True, help="No progress bar (one line per epoch still).")
 def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batch_size, lr, lr_step_epochs, lr_gamma,
                grad_clip_norm, workers, cache_dir, text_cache_dir, hand_type_labels, device, amp, channels_last,
@@ -96,7 +88,7 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
     cli_train = dict(epochs=epochs, batch_size=batch_size, lr=lr, lr_step_epochs=lr_step_epochs, lr_gamma=lr_gamma,
                      grad_clip_norm=grad_clip_norm, workers=workers, seed=seed,
                      amp=amp, channels_last=channels_last, frame_epochs=frame_epochs)
-    _set_threads(threads or (training_threads() if device == "cpu" else None))
+    _set_threads(threads)
     if resume:
         if overrides:
             raise click.UsageError("--resume continues the run with its own config; drop --set")

@@ -90,16 +90,17 @@ class TrainConfig:
 # single-frame stage (batches of 64 independent frames: BatchNorm and the pose head see
 # many hands per step instead of 4 clips' worth), then clips; a larger learning rate (3e-5
 # barely moves a random-init network in the time it has) with a short warm-up and one
-# cosine decay over both stages, an EMA of the weights, batch 4 clips, one loader worker,
-# the backbone channels-last (oneDNN's NHWC convolutions: 3-4x faster on this CPU). bf16
-# autocast is off: MobileNetV3's depthwise convolutions gain nothing from AMX
-# (python -m fhtp.benchmarks.train_throughput measures it per backbone). The paper presets'
-# ResNet-18 is dense convolutions: bf16 autocast runs it on AMX, 2.6x float32 here.
+# cosine decay over both stages, an EMA of the weights, batch 4 clips, one loader worker.
+# float32 NCHW: for MobileNetV3-small the whole training step measured 270 (NCHW) vs 276
+# (channels-last) vs 188 (bf16) train frames/s at 2 threads and 175 / 133 / 107 at one
+# (python -m fhtp.benchmarks.train_throughput): its depthwise convolutions gain nothing from
+# AMX. The paper presets' ResNet-18 is dense convolutions: channels-last + bf16 autocast runs
+# it on AMX-BF16, 2.4x float32 (101 vs 42 frames/s).
 TRAIN_PRESETS: dict[str, dict] = {
     "paper-fpha": {"channels_last": True, "amp": True},
     "paper-h2o": {"channels_last": True, "amp": True},
     "tiny": {"epochs": 20, "frame_epochs": 7, "batch_size": 4, "workers": 1, "lr": 1e-3, "schedule": "cosine",
-             "warmup_epochs": 0.5, "ema_decay": 0.998, "channels_last": True},
+             "warmup_epochs": 0.5, "ema_decay": 0.998},
 }
 
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from fhtp.benchmarks.ablation import SETTINGS, RunResult, summarise, table_markdown
+from fhtp.train.ablation import SETTINGS, RunResult, summarise, table_markdown
 
 
 def result(setting, seed, acc, types, mepe):

@@ -4,7 +4,7 @@ removed from FHTP, on the same data and the same seeds, evaluated on the held-ou
 subjects; mean ± std over seeds of action accuracy (per video), hand-type frame accuracy
 and MEPE, as Markdown and JSON.
 
-    python -m fhtp.benchmarks.ablation --root /work/data/synth-fpha --out /work/runs/ablation
+    python -m fhtp.train.ablation --root /work/data/synth-fpha --out /work/runs/ablation
 
 Sizing for 2 CPU cores (21 runs in about 60-90 minutes): a run must stay near 3-4 minutes,
 so use a shorter schedule (--epochs), and if the model does not learn in that budget a

@@ -18,14 +18,15 @@ so it says how much of the step's arithmetic runs at the machine's peak rate.
 from __future__ import annotations
 
 import json
-import statistics
 import sys
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import click
 import torch
+
+from .machine import usable_cores
+from .timing import TimingPlan, time_calls
 
 SETTINGS = ("fp32", "fp32-cl", "bf16-cl")
 
@@ -45,19 +46,17 @@ class ThroughputRow:
     share_of_limit: float
 
 
-def matmul_limit_gflops(dtype: torch.dtype, size: int = 2048, calls: int = 6) -> float:
-    """GFLOP/s of the fastest size x size torch.mm in dtype (2 FLOPs per multiply-add)."""
-    a = torch.randn(size, size).to(dtype)
-    b = torch.randn(size, size).to(dtype)
-    torch.mm(a, b)
-    best = min(_timed(lambda: torch.mm(a, b)) for _ in range(calls))
-    return 2.0 * size ** 3 / best / 1e9
+def matmul_limits_gflops(size: int = 2048) -> dict[str, float]:
+    """{"fp32", "bf16"}: GFLOP/s of the fastest size x size torch.mm (peak.py's torch kernels)."""
+    import numpy as np
 
+    from .peak import _torch_kernels
 
-def _timed(fn) -> float:
-    t0 = time.perf_counter()
-    fn()
-    return time.perf_counter() - t0
+    limits = {}
+    for _, precision, _, ops, fn, _ in _torch_kernels(size, np.random.default_rng(0)):
+        if precision in ("fp32", "bf16"):
+            limits[precision] = ops / (time_calls(fn, TimingPlan(1, 6, 6, 0.0)).min_ms / 1e3) / 1e9
+    return limits
 
 
 def build_train_model(backbone: str, width: int, height: int, seed: int = 0):
@@ -92,14 +91,16 @@ def random_batch(cfg, clips: int, seed: int = 0) -> dict[str, torch.Tensor]:
 
 
 def forward_gflop_per_frame(model) -> float:
-    """Forward FLOPs of one clip through the whole network, per frame (torch's FlopCounterMode)."""
-    from torch.utils.flop_counter import FlopCounterMode
+    """Forward FLOPs of the whole network per frame: the exporter's per-graph counts (encoder per
+    frame, local graph per segment of k, global graph per clip of K) brought to one frame."""
+    from fhtp.export.cost import count_costs
 
-    batch = random_batch(model.cfg, 1)
-    counter = FlopCounterMode(display=False)
-    with torch.no_grad(), counter:
-        model(batch["frames"], batch["valid"], batch["intrinsics"])
-    return counter.get_total_flops() / model.cfg.clip_length / 1e9
+    cfg = model.cfg
+    costs = count_costs(model)  # leaves the model in eval mode
+    model.train()
+    per_frame = (costs["encoder"]["flops"] + costs["local"]["flops"] / cfg.segment_length
+                 + costs["global"]["flops"] / cfg.clip_length)
+    return per_frame / 1e9
 
 
 def measure_setting(backbone: str, setting: str, width: int, height: int, clips: int, steps: int,
@@ -113,14 +114,8 @@ def measure_setting(backbone: str, setting: str, width: int, height: int, clips:
     train_cfg = TrainConfig(amp=setting.startswith("bf16"), channels_last=setting.endswith("-cl"))
     step = TrainStep(model, train_cfg, torch.device("cpu"))
     batch = random_batch(model.cfg, clips)
-    times = []
-    for i in range(steps + 2):
-        t0 = time.perf_counter()
-        step(batch)
-        if i >= 2:
-            times.append(time.perf_counter() - t0)
-    median = statistics.median(times)
-    p95 = sorted(times)[min(len(times) - 1, round(0.95 * (len(times) - 1)))]
+    latency = time_calls(lambda: step(batch), TimingPlan(warmup=2, min_runs=steps, max_runs=steps, min_time_s=0.0))
+    median, p95 = latency.median_ms / 1e3, latency.p95_ms / 1e3
     frames = clips * model.cfg.clip_length
     achieved = 3.0 * gflop * frames / median
     limit = limits["bf16" if setting.startswith("bf16") else "fp32"]
@@ -152,9 +147,7 @@ def markdown(rows: list[ThroughputRow], threads: int) -> str:
 @click.option("--out", type=click.Path(dir_okay=False), help="Also write the rows as JSON here.")
 def main(backbones, settings, size, clips, steps, threads, out):
     """Train frames/s per backbone and setting, and the share of the machine's limit."""
-    import os
-
-    threads = threads or len(os.sched_getaffinity(0))
+    threads = threads or usable_cores()
     torch.set_num_threads(threads)
     try:
         width, height = (int(v) for v in size.lower().split("x"))
@@ -170,7 +163,7 @@ def main(backbones, settings, size, clips, steps, threads, out):
     unknown = [b for b in names if not timm.is_model(b)]
     if unknown:
         raise click.BadParameter(f"{', '.join(unknown)}: not a timm model name", param_hint="--backbones")
-    limits = {"fp32": matmul_limit_gflops(torch.float32), "bf16": matmul_limit_gflops(torch.bfloat16)}
+    limits = matmul_limits_gflops()
     click.echo(f"limits ({threads} threads): fp32 {limits['fp32']:.0f} GFLOP/s, bf16 {limits['bf16']:.0f} GFLOP/s",
                err=True)
     rows = []

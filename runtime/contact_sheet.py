@@ -16,23 +16,27 @@ from .errors import FhtpCommand, FhtpError
 
 
 def read_frames(video: str | Path, count: int) -> list[tuple[int, np.ndarray]]:
-    """(index, BGR frame) of `count` frames evenly spaced over the video, first to last."""
+    """(index, BGR frame) of `count` frames evenly spaced over the video, first to last. Two
+    passes (count, then keep the picked frames), so memory holds only the picks."""
+    total = sum(1 for _ in _frames(video))
+    if not total:
+        raise FhtpError(f"{video}: no frames")
+    picks = set(np.linspace(0, total - 1, min(count, total)).round().astype(int).tolist())
+    return [(i, frame) for i, frame in enumerate(_frames(video)) if i in picks]
+
+
+def _frames(video: str | Path):
     cap = cv2.VideoCapture(str(video))
     if not cap.isOpened():
         raise FhtpError(f"{video}: not a readable video")
-    frames = []
     try:
         while True:
             ok, frame = cap.read()
             if not ok:
-                break
-            frames.append(frame)
+                return
+            yield frame
     finally:
         cap.release()
-    if not frames:
-        raise FhtpError(f"{video}: no frames")
-    picks = np.unique(np.linspace(0, len(frames) - 1, min(count, len(frames))).round().astype(int))
-    return [(int(i), frames[i]) for i in picks]
 
 
 def contact_sheet(frames: list[tuple[int, np.ndarray]], columns: int, tile_width: int) -> np.ndarray:

@@ -78,9 +78,6 @@ class TrainStep:
                  optimizer: torch.optim.Optimizer | None = None, scaler: torch.amp.GradScaler | None = None,
                  forward: torch.nn.Module | None = None, scheduler=None, ema: "ModelEMA | None" = None):
         self.model, self.cfg, self.device = model, model.cfg, device
-        # Adam's second moments of small gradients fall into float32's denormal range, where
-        # x86 arithmetic is ~100x slower (sqrt alone took a third of a CPU step): flush them.
-        torch.set_flush_denormal(True)
         self.scheduler, self.ema = scheduler, ema
         self.amp = bool(train_cfg.amp)
         if optimizer is None:

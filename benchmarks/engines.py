@@ -28,18 +28,12 @@ from fhtp.runtime.sessions import OPENVINO_EXTRA, openvino_missing
 
 from .endtoend import render_clip, run_engine, stage_shares
 from .graphs import bench_graphs
-from .machine import describe_machine
+from .machine import describe_machine, load_average
 from .peers import mediapipe_hands
 from .profile import openvino_profile
 from .timing import TimingPlan
 
 PLAN = [("ort", "fp32"), ("ort", "int8"), ("openvino", "fp32"), ("openvino", "bf16"), ("openvino", "int8")]
-
-
-def _load_average() -> list[float]:
-    import os
-
-    return [round(x, 2) for x in os.getloadavg()]
 
 
 def measure(bundle: Path, threads: int, rounds: int, clip_seconds: float, log=print) -> dict:
@@ -50,13 +44,12 @@ def measure(bundle: Path, threads: int, rounds: int, clip_seconds: float, log=pr
     for e, p in plan:
         engine_precisions.setdefault(e, []).append(p)
     result = {"bundle": str(bundle), "preset": manifest.config.get("preset"), "threads": threads,
-              "machine": {**describe_machine(), "date": time.strftime("%Y-%m-%d %H:%M"),
-                          "load_average_at_start": _load_average()}}
+              "machine": {**describe_machine(), "date": time.strftime("%Y-%m-%d %H:%M")}}
     log(f"per graph: {len(plan)} engine/precision pairs x 3 graphs, interleaved, {rounds} rounds")
     timings = bench_graphs(bundle, manifest, [], [threads], 1, TimingPlan(3, rounds, rounds, 0.0), log=log,
                            engine_precisions=engine_precisions)
     result["graphs"] = [t.to_dict() for t in timings]
-    result["load_average_after_graphs"] = _load_average()
+    result["load_average_after_graphs"] = list(load_average())
     result["limits"] = _limits(threads, log)
     result["openvino_profile"] = {f"{g}_{p}": openvino_profile(bundle, manifest, g, p, threads, 10)
                                   for p in engine_precisions["openvino"] for g in ("encoder", "local", "global")}
@@ -87,7 +80,7 @@ def measure(bundle: Path, threads: int, rounds: int, clip_seconds: float, log=pr
     result["clip"] = {"width": 2 * W, "height": 2 * H, "fps": 30.0, "seconds": clip_seconds, "spacing":
                       manifest.stream.spacing}
     result["pytorch_whole_window"] = _whole_window(manifest, threads)
-    result["load_average_at_end"] = _load_average()
+    result["load_average_at_end"] = list(load_average())
     return result
 
 
@@ -99,7 +92,7 @@ def _limits(threads: int, log) -> list[dict]:
 
     from fhtp.runtime.sessions import SessionSettings, ort_session
 
-    from .peak import KernelResult, _openvino_kernels, _ort_kernels, _time_openvino
+    from .peak import ORT_PATHS, KernelResult, _openvino_kernels, _ort_kernels, _time_openvino
     from .timing import time_calls
 
     plan = TimingPlan(2, 5, 30, 1.0)
@@ -109,7 +102,7 @@ def _limits(threads: int, log) -> list[dict]:
         session = ort_session(model, SessionSettings(intra_op_threads=threads))
         lat = time_calls(lambda s=session, f=feed: s.run(None, f), plan)
         out.append(KernelResult(name, precision, threads, shape, ops, ops / lat.min_ms / 1e6, ops / lat.median_ms / 1e6,
-                                f"onnxruntime {ort.__version__}", name).to_dict())
+                                f"onnxruntime {ort.__version__}", ORT_PATHS[name]).to_dict())
     for name, precision, shape, ops, model, feed, ov_precision in _openvino_kernels(2048, 256, 56, rng):
         out.append(_time_openvino(name, precision, shape, ops, model, feed, ov_precision, threads, plan).to_dict())
     for k in out:

@@ -67,7 +67,7 @@ def measure(folder: Path, manifest: Manifest, precision: str, reference: Referen
         sessions = {name: OpenVinoSession(path, settings, precision) for name, path in files.items()}
     except Exception as e:  # a graph OpenVINO cannot read or compile: recorded, the export goes on
         return {"error": f"OpenVINO cannot compile it ({first_line(e)[:200]})"}
-    chain = GraphChain(sessions["encoder"], sessions["local"], sessions["global"], _k(manifest),
+    chain = GraphChain(sessions["encoder"], sessions["local"], sessions["global"], manifest.stream.segment_length,
                        manifest.has_hand_type)
     figures = agreement(chain_outputs(chain, reference.clips), reference.outputs, reference.clips)
     used = {used_precision(precision, s.facts["inference_precision"]) for s in sessions.values()}
@@ -75,11 +75,6 @@ def measure(folder: Path, manifest: Manifest, precision: str, reference: Referen
     misses = agreement_misses(figures, bounds)
     return {**figures, "precision_used": used.pop() if len(used) == 1 else "mixed", "bounds": bounds,
             "misses": misses, "passed": not misses}
-
-
-def _k(manifest: Manifest) -> int:
-    stream = manifest.stream  # a dict in older manifests, a StreamSpec in typed ones
-    return int(stream["segment_length"] if isinstance(stream, dict) else stream.segment_length)
 
 
 def summary(figures: dict) -> str:

@@ -37,6 +37,13 @@ class FhtpUsageError(FhtpError):
     exit_code = EXIT_USAGE
 
 
+def last_line(error: BaseException, limit: int = 300) -> str:
+    """An engine's own error message as one line: its last (ONNX Runtime and OpenVINO put the
+    cause last, after their stack of contexts), at most `limit` characters."""
+    text = str(error).strip().splitlines()
+    return text[-1][:limit] if text else type(error).__name__
+
+
 def first_line(error: BaseException) -> str:
     """The error's message as one line (its type's name when it has none)."""
     text = str(error).strip()

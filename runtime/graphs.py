@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .bundle import BundleError, GraphSpec, Manifest
+from .bundle import BundleError, GraphSpec, Manifest, graph_file, manifest_source
+from .errors import last_line
 from .sessions import (GRAPH_PRECISION, SessionSettings, openvino_compile, openvino_io, openvino_read, ort_io,
                        ort_session, used_precision)
 
@@ -97,7 +98,7 @@ class OrtGraph(GraphRunner):
         try:
             self.session = ort_session(self.path, settings)
         except Exception as e:  # ORT raises its own Fail/InvalidGraph/... types
-            raise BundleError(f"{path}: ONNX Runtime cannot load this graph ({_first_line(e)})") from None
+            raise BundleError(f"{path}: ONNX Runtime cannot load this graph ({last_line(e)})") from None
         self._bind(manifest, *ort_io(self.session))
         self._binding = self.session.io_binding()
 
@@ -126,13 +127,13 @@ class OpenVinoGraph(GraphRunner):
         try:
             read = openvino_read(self.path)
         except Exception as e:  # OpenVINO raises RuntimeError/GeneralFailure/... with its own message
-            raise BundleError(f"{path}: OpenVINO cannot read the {spec.name} graph ({_first_line(e)})") from None
+            raise BundleError(f"{path}: OpenVINO cannot read the {spec.name} graph ({last_line(e)})") from None
         self._bind(manifest, *openvino_io(read))
         shapes = {t.name: list(self._shape(manifest, t)) for t in spec.inputs}
         try:
             self.compiled = openvino_compile(self.path, settings, precision, shapes, model=read)
         except Exception as e:
-            raise BundleError(f"{path}: OpenVINO cannot compile the {spec.name} graph ({_first_line(e)})") from None
+            raise BundleError(f"{path}: OpenVINO cannot compile the {spec.name} graph ({last_line(e)})") from None
         model = self.compiled.model
         self._request = model.create_infer_request()
         for port in model.outputs:
@@ -164,16 +165,7 @@ RUNNERS = {"ort": OrtGraph, "openvino": OpenVinoGraph}
 def open_graph(spec: GraphSpec, folder: str | Path, manifest: Manifest, settings: SessionSettings, precision: str,
                free: dict[str, int]) -> GraphRunner:
     """The runner of settings.engine for one graph of a bundle at `precision` (fp32, bf16, int8)."""
-    from .bundle import graph_file
-
     path = Path(folder) / graph_file(spec.name, GRAPH_PRECISION[precision])
     return RUNNERS[settings.engine](spec, path, manifest, settings, precision, free)
 
 
-def manifest_source(path: Path) -> str:
-    return str(path.parent / "manifest.json")
-
-
-def _first_line(e: Exception) -> str:
-    text = str(e).strip().splitlines()
-    return text[-1][:300] if text else type(e).__name__

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
-from .errors import FhtpError
+from .errors import FhtpError, last_line
 
 ENGINES = ("ort", "openvino")
 ENGINE_NAMES = {"ort": "ONNX Runtime", "openvino": "OpenVINO"}
@@ -254,7 +254,7 @@ def openvino_compile(path: str | Path, settings: SessionSettings, precision: str
             compiled = core.compile_model(model, "CPU", {**config, "CACHE_DIR": str(folder)})
         except Exception as e:  # an entry OpenVINO cannot read: remove it, compile afresh
             shutil.rmtree(folder, ignore_errors=True)
-            note = f"cache entry unreadable ({_first_line(e)}): removed and rebuilt"
+            note = f"cache entry unreadable ({last_line(e)}): removed and rebuilt"
             try:
                 folder.mkdir(parents=True, exist_ok=True)
                 compiled = core.compile_model(model, "CPU", {**config, "CACHE_DIR": str(folder)})
@@ -332,8 +332,3 @@ class OpenVinoSession:
         if output_names is None:
             return outs
         return [outs[self.output_names.index(name)] for name in output_names]
-
-
-def _first_line(e: BaseException) -> str:
-    text = str(e).strip().splitlines()
-    return text[-1][:300] if text else type(e).__name__

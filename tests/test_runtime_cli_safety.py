@@ -307,7 +307,8 @@ def test_stop_processes_the_frames_already_sampled_including_the_partial_segment
     frames = [r for r in results if hasattr(r, "hands")]
     assert run.status == "interrupted"
     assert len(frames) == run.stream.frames_processed == run.stream.pose_results > K + 3 - 1
-    assert results[-1].frame_index == frames[-1].frame_index  # the partial segment ran: one more action update
+    # The partial segment ran: the last result is an action update, made at the last frame.
+    assert not hasattr(results[-1], "hands") and results[-1].frame_index == frames[-1].frame_index
 
 
 def test_a_finished_run_cannot_be_iterated_again(engine, clip):

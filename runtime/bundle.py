@@ -172,10 +172,6 @@ class StreamSpec:
     segment_length: int
     clip_length: int
 
-    @property
-    def segments_per_clip(self) -> int:
-        return self.clip_length // self.segment_length
-
     @classmethod
     def parse(cls, data, source: str) -> "StreamSpec":
         f = _Fields(data, "stream", source)

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
-from .errors import FhtpError, last_line
+from .errors import FhtpError, FhtpUsageError, last_line
 
 ENGINES = ("ort", "openvino")
 ENGINE_NAMES = {"ort": "ONNX Runtime", "openvino": "OpenVINO"}
@@ -48,10 +48,8 @@ class SessionError(FhtpError):
     """An engine or precision that cannot run here (not installed, not offered); one line."""
 
 
-class PrecisionError(SessionError):
-    """A precision the chosen engine does not offer: bad usage."""
-
-    exit_code = 2
+class PrecisionError(SessionError, FhtpUsageError):
+    """A precision the chosen engine does not offer: bad usage (exit 2)."""
 
 
 def default_cache_dir() -> Path:

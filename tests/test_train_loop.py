@@ -65,3 +65,31 @@ def test_starting_over_an_existing_run_is_refused(tmp_path):
     run(tmp_path, epochs=1)
     with pytest.raises(RunError, match="--resume"):
         run(tmp_path, epochs=1)
+
+
+class EpochRecordingClips(RandomClips):
+    """RandomClips that append the epoch each item is drawn in to a file (loader workers are
+    other processes)."""
+
+    def __init__(self, cfg, log_path, **kw):
+        super().__init__(cfg, **kw)
+        self.log_path, self.epoch = str(log_path), 0
+
+    def set_epoch(self, epoch):
+        self.epoch = epoch
+
+    def __getitem__(self, i):
+        with open(self.log_path, "a") as f:
+            f.write(f"{self.epoch}\n")
+        return super().__getitem__(i)
+
+
+def test_loader_workers_draw_each_epochs_own_windows_and_augmentation(tmp_path):
+    cfg = small_config()
+    torch.manual_seed(0)
+    log = tmp_path / "epochs.txt"
+    train_set = EpochRecordingClips(cfg, log, training=True)
+    tc = TrainConfig(epochs=2, batch_size=2, lr=1e-3, workers=1, seed=3)
+    fit(FHTP(cfg), train_set, None, tc, tmp_path / "run", labels=train_set.labels, taxonomy=load_taxonomy(),
+        extra={}, collate_fn=collate, progress=False, log=lambda line: None)
+    assert set(log.read_text().split()) == {"0", "1"}

@@ -211,9 +211,11 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
         model.encoder.to(memory_format=torch.channels_last)
     sampler = DistributedSampler(train_set, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True,
                                  seed=train_cfg.seed, drop_last=False)
+    # No persistent workers: a worker holds its own copy of the dataset, so set_epoch (the
+    # epoch's random windows and augmentation) only reaches workers started after it.
     loader = DataLoader(train_set, batch_size=train_cfg.batch_size, sampler=sampler, num_workers=train_cfg.workers,
                         collate_fn=collate_fn, drop_last=len(sampler) > train_cfg.batch_size,
-                        pin_memory=device.type == "cuda", persistent_workers=train_cfg.workers > 0)
+                        pin_memory=device.type == "cuda")
     # Validation: None when the data has no validation split; only rank 0 validates.
     has_val = val_set is not None
     val_loader = None
@@ -221,7 +223,8 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
         val_loader = DataLoader(val_set, batch_size=train_cfg.batch_size, shuffle=False, num_workers=train_cfg.workers,
                                 collate_fn=collate_fn)
 
-    frame_loader = None
+    # One (stage, loader) per epoch: the single-frame stage's epochs first, then the clips'.
+    stages = [("clips", loader)] * train_cfg.epochs
     if train_cfg.frame_epochs:
         if not hasattr(train_set, "single_frames"):
             raise RunError(f"frame_epochs={train_cfg.frame_epochs}: this training set has no single-frame view")
@@ -230,11 +233,9 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
                                            seed=train_cfg.seed, drop_last=False)
         frame_loader = DataLoader(frame_set, batch_size=train_cfg.frame_batch_size, sampler=frame_sampler,
                                   num_workers=train_cfg.workers, collate_fn=collate_fn,
-                                  drop_last=len(frame_sampler) > train_cfg.frame_batch_size,
-                                  persistent_workers=train_cfg.workers > 0)
-    stages = [("frames", frame_set, frame_sampler, frame_loader)] * train_cfg.frame_epochs if frame_loader else []
-    stages += [("clips", train_set, sampler, loader)] * (train_cfg.epochs - len(stages))
-    optimizer, scheduler = build_optimizer(model, train_cfg, steps_per_epoch=[len(stage[3]) for stage in stages])
+                                  drop_last=len(frame_sampler) > train_cfg.frame_batch_size)
+        stages[:train_cfg.frame_epochs] = [("frames", frame_loader)] * train_cfg.frame_epochs
+    optimizer, scheduler = build_optimizer(model, train_cfg, steps_per_epoch=[len(stage_loader) for _, stage_loader in stages])
     scaler = torch.amp.GradScaler("cuda", enabled=amp and device.type == "cuda")
     ema = ModelEMA(model, train_cfg.ema_decay) if train_cfg.ema_decay > 0 else None
     if state is not None:
@@ -268,10 +269,10 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
 
     for epoch in range(start_epoch, train_cfg.epochs):
         t0 = time.perf_counter()
-        stage, stage_set, stage_sampler, stage_loader = stages[epoch]
-        stage_sampler.set_epoch(epoch)
-        if hasattr(stage_set, "set_epoch"):  # the data layer's random windows and augmentation
-            stage_set.set_epoch(epoch)
+        stage, stage_loader = stages[epoch]
+        stage_loader.sampler.set_epoch(epoch)
+        if hasattr(stage_loader.dataset, "set_epoch"):  # the data layer's random windows and augmentation
+            stage_loader.dataset.set_epoch(epoch)
         lr = optimizer.param_groups[0]["lr"]
         bar = _progress(stage_loader, f"epoch {epoch + 1}/{train_cfg.epochs} ({stage})", enabled=progress and ctx.is_main)
         train_losses, steps = _train_epoch(ddp_model, train_step, bar, epoch, segment_length=1 if stage == "frames" else None)

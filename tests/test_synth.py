@@ -36,6 +36,19 @@ def test_same_seed_gives_identical_bytes_whatever_the_number_of_workers(fpha_tre
     assert [k for k in a if a[k] != b[k]] == []
 
 
+def test_extra_training_subjects_leave_the_benchmark_subjects_byte_identical(fpha_tree, tmp_path):
+    more = tmp_path / "more"
+    summary = generate(SynthConfig(out=str(more), extra_train_subjects=1, **FPHA_ARGS))
+    n = FPHA_ARGS["subjects"]
+    a, b = _files(fpha_tree), _files(more)
+    per_subject = [k for k in a if k.startswith(("Video_files/", "Hand_pose_annotation_v1/"))]
+    assert per_subject and [k for k in per_subject if a[k] != b.get(k)] == []
+    assert summary["extra_train_subjects"] == [n + 1]
+    assert summary["test_subjects"] == json.loads(a["synth_summary.json"])["test_subjects"]
+    split = (more / "data_split_action_recognition.txt").read_text().split("Test")
+    assert f"Subject_{n + 1}/" in split[0] and f"Subject_{n + 1}/" not in split[1]
+
+
 def test_different_seeds_give_different_data(fpha_tree, tmp_path):
     other = tmp_path / "other"
     generate(SynthConfig(out=str(other), **{**FPHA_ARGS, "seed": 1}))
@@ -161,6 +174,7 @@ def test_cli_writes_a_tree_and_reports_throughput(tmp_path):
     (["--subjects", "1"], "need at least 2"),
     (["--actions", "juggle"], "unknown action 'juggle'"),
     (["--subjects", "3", "--val-subjects", "2"], "--val-subjects 2: must be between 0 and"),
+    (["--extra-train-subjects", "-1"], "--extra-train-subjects -1: must be 0 or more"),
 ])
 def test_cli_rejects_bad_options_with_one_line(tmp_path, args, message):
     r = CliRunner().invoke(synth_main, ["--format", "fpha", "--out", str(tmp_path / "x"), *args])

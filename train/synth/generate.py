@@ -50,6 +50,9 @@ class SynthConfig:
     subjects: int = 6
     test_subjects: int | None = None  # None: about a third (FPHA) or a quarter (H2O) of the subjects
     val_subjects: int | None = None  # None: 1 when at least 2 subjects are left for training, else 0
+    # More training subjects, numbered after the `subjects` (7, 8, ... for 6): the validation
+    # and test subjects, and every sequence of subjects 1..subjects, stay byte-identical.
+    extra_train_subjects: int = 0
     sequences_per_action: int = 4
     seed: int = 0
     frame_size: tuple[int, int] | None = None  # None: the dataset's native size
@@ -70,6 +73,8 @@ class SynthConfig:
         if not 0 <= nv <= self.subjects - nt - 1:
             raise SynthError(f"--val-subjects {nv}: must be between 0 and subjects - test subjects - 1 "
                              f"({self.subjects - nt - 1}): at least one subject must stay for training")
+        if self.extra_train_subjects < 0:
+            raise SynthError(f"--extra-train-subjects {self.extra_train_subjects}: must be 0 or more")
         if self.sequences_per_action < 1:
             raise SynthError("--sequences-per-action must be at least 1")
         if self.frame_size is not None and (self.frame_size[0] < 32 or self.frame_size[1] < 32):
@@ -100,6 +105,11 @@ class SynthConfig:
         """The validation subjects: the ones just before the test subjects."""
         test_from = self.subjects - self.num_test_subjects + 1
         return list(range(test_from - self.num_val_subjects, test_from))
+
+    @property
+    def all_subjects(self) -> int:
+        """Subjects in the tree: the benchmark's, then the extra training ones."""
+        return self.subjects + self.extra_train_subjects
 
     @property
     def action_specs(self) -> tuple[ActionSpec, ...]:
@@ -274,8 +284,11 @@ def _write_h2o_sequence(cfg, job, out, rel_scene, renderer, cam, rng, start_act,
 
 
 def split_of(cfg: SynthConfig, subject: int) -> str:
-    """Subject-disjoint splits: the last subjects are test, the ones before them val, the rest train."""
+    """Subject-disjoint splits: the last of the benchmark's subjects are test, the ones before
+    them val, the rest (and every extra training subject after them) train."""
     test_from = cfg.subjects - cfg.num_test_subjects + 1
+    if subject > cfg.subjects:
+        return "train"
     if subject >= test_from:
         return "test"
     if subject in cfg.val_subject_ids:
@@ -295,7 +308,7 @@ def generate(cfg: SynthConfig, overwrite: bool = False, progress=None) -> dict:
     work.mkdir(parents=True)
     taxonomy = load_taxonomy()
     specs = cfg.action_specs
-    jobs = [Job(s, a, i) for s in range(1, cfg.subjects + 1) for a in range(len(specs)) for i in range(cfg.sequences_per_action)]
+    jobs = [Job(s, a, i) for s in range(1, cfg.all_subjects + 1) for a in range(len(specs)) for i in range(cfg.sequences_per_action)]
     args = [(cfg, j, str(work)) for j in jobs]
     results: list[SeqResult] = []
     if cfg.workers > 1:
@@ -401,6 +414,7 @@ def _summary(cfg: SynthConfig, results: list[SeqResult], names: list[str]) -> di
         "subjects": cfg.subjects,
         "test_subjects": list(range(test_from, cfg.subjects + 1)),
         "val_subjects": cfg.val_subject_ids,
+        "extra_train_subjects": list(range(cfg.subjects + 1, cfg.all_subjects + 1)),
         "sequences_per_action": cfg.sequences_per_action,
         "frame_size": list(cfg.size),
         "native_size": [cfg.native["width"], cfg.native["height"]],
@@ -425,8 +439,10 @@ def summary_markdown(s: dict) -> str:
     val_fix = "--val-subjects 1" if s["subjects"] - n_test >= 2 else f"--subjects {n_test + 2}"
     lines = [f"# fhtp-synth: {s['format'].upper()} layout, seed {s['seed']}", "",
              f"{s['subjects']} subjects (test: {', '.join(map(str, s['test_subjects']))}; "
-             f"validation: {', '.join(map(str, s['val_subjects'])) or 'none'}), "
-             f"{s['sequences_per_action']} sequences per action and subject, {s['sequences']} sequences, "
+             f"validation: {', '.join(map(str, s['val_subjects'])) or 'none'})"
+             + (f" and {len(s['extra_train_subjects'])} extra training subjects "
+                f"({', '.join(map(str, s['extra_train_subjects']))})" if s.get("extra_train_subjects") else "")
+             + f", {s['sequences_per_action']} sequences per action and subject, {s['sequences']} sequences, "
              f"{s['frames']} frames at {s['frame_size'][0]}x{s['frame_size'][1]}, {s['fps']:g} fps.", "",
              *([f"FPHA's layout has no validation list: the split file's Training list holds the validation subjects "
                 f"too; `--data synth` reads val_subjects from synth_summary.json and holds them out as val (trainval "

@@ -62,6 +62,8 @@ def _device(name: str):
               help="The backbone in NHWC memory layout, oneDNN's fast convolutions (default: the preset's).")
 @click.option("--frame-epochs", type=click.IntRange(min=0),
               help="How many of the epochs are the single-frame stage that comes first (default: the preset's).")
+@click.option("--heatmap-weight", type=click.FloatRange(min=0),
+              help="Weight of the training-only joint-heatmap head's loss (0 = no head; never exported).")
 @click.option("--seed", type=int, help="Seed of initialisation, data order and augmentation.")
 @click.option("--threads", type=click.IntRange(min=1),
               help="CPU threads per process for PyTorch (default: its own choice, every core; on cores shared "
@@ -69,7 +71,7 @@ def _device(name: str):
 @click.option("--no-progress", is_flag=True, help="No progress bar (one line per epoch still).")
 def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batch_size, lr, lr_step_epochs, lr_gamma,
                grad_clip_norm, workers, cache_dir, text_cache_dir, hand_type_labels, device, amp, channels_last,
-               frame_epochs, seed, threads, no_progress):
+               frame_epochs, heatmap_weight, seed, threads, no_progress):
     """Train an FHTP model; writes config.json, metrics.jsonl, best/last checkpoints into --out.
 
     Training settings are the preset's (paper: Adam, lr 3e-5 /10 every 15 epochs, 45 epochs,
@@ -87,7 +89,8 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
 
     cli_train = dict(epochs=epochs, batch_size=batch_size, lr=lr, lr_step_epochs=lr_step_epochs, lr_gamma=lr_gamma,
                      grad_clip_norm=grad_clip_norm, workers=workers, seed=seed,
-                     amp=amp, channels_last=channels_last, frame_epochs=frame_epochs)
+                     amp=amp, channels_last=channels_last, frame_epochs=frame_epochs,
+                     heatmap_weight=heatmap_weight)
     _set_threads(threads)
     if resume:
         if overrides:

@@ -101,6 +101,17 @@ def all_reduce_mean(values: dict[str, float], ctx: DistContext) -> dict[str, flo
     return {k: float(v) / ctx.world_size for k, v in zip(keys, t.tolist())}
 
 
+def average_gradients(module: torch.nn.Module) -> None:
+    """Average module's gradients over the ranks of an initialised process group: for
+    training-only modules that DistributedDataParallel does not wrap. A no-op otherwise."""
+    if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
+        return
+    for p in module.parameters():
+        if p.grad is not None:
+            dist.all_reduce(p.grad)
+            p.grad /= dist.get_world_size()
+
+
 def gather_json(obj, ctx: DistContext) -> list:
     """Every rank's JSON-able obj, in rank order, on every rank (as UTF-8 bytes, never pickled)."""
     if not ctx.enabled:

@@ -27,11 +27,13 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from fhtp.models.checkpoint import Labels, load_state_checked, save_checkpoint
 from fhtp.models.network import FHTP
+from fhtp.models.state import load_state_exactly
 from fhtp.models.taxonomy import Taxonomy
 from fhtp.runtime.errors import FhtpError
 
 from . import distributed as D
 from .evaluate import autocast, compute_report, predict
+from .heatmap import JointHeatmapHead
 from .losses import fhtp_loss
 from .optim import TrainConfig, build_optimizer, per_step_schedule
 from .train_state import TrainState, capture_rng_state, load_train_state, restore_rng_state, save_train_state
@@ -69,26 +71,36 @@ class TrainStep:
     train_cfg.amp), the HTT loss in float32, backward, gradient clipping, the optimizer step.
 
     forward: the module to call (a DistributedDataParallel wrapper of model, or model itself).
-    Without an optimizer, Adam with the schedule's first learning rate is built. scheduler: a
-    per-step schedule to advance after each step; ema: a ModelEMA to update. Returns the
-    losses as floats.
+    Without an optimizer, Adam with the schedule's first learning rate is built (over the
+    heatmap head's weights too, one being built when train_cfg.heatmap_weight > 0). scheduler:
+    a per-step schedule to advance after each step; ema: a ModelEMA to update; heatmap: the
+    training-only JointHeatmapHead, attached to model, whose loss joins the total. Returns the
+    losses as floats ("heatmap" among them when there is a head).
     """
 
     def __init__(self, model: FHTP, train_cfg: TrainConfig, device: torch.device, *,
                  optimizer: torch.optim.Optimizer | None = None, scaler: torch.amp.GradScaler | None = None,
-                 forward: torch.nn.Module | None = None, scheduler=None, ema: "ModelEMA | None" = None):
+                 forward: torch.nn.Module | None = None, scheduler=None, ema: "ModelEMA | None" = None,
+                 heatmap: JointHeatmapHead | None = None):
         self.model, self.cfg, self.device = model, model.cfg, device
         self.scheduler, self.ema = scheduler, ema
         self.amp = bool(train_cfg.amp)
+        self.heatmap_weight = train_cfg.heatmap_weight
         if optimizer is None:
             if train_cfg.channels_last:
                 model.encoder.to(memory_format=torch.channels_last)
-            optimizer = build_optimizer(model, train_cfg)[0]
+            if heatmap is None and train_cfg.heatmap_weight > 0:
+                heatmap = JointHeatmapHead(model).to(device).attach(model)
+            optimizer = build_optimizer(model, train_cfg, extra=heatmap)[0]
+        self.heatmap = heatmap if train_cfg.heatmap_weight > 0 else None
         self.optimizer = optimizer
         self.scaler = scaler or torch.amp.GradScaler("cuda", enabled=self.amp and device.type == "cuda")
         self.forward = forward or model
         self.clip_norm = train_cfg.grad_clip_norm
         self.params = [p for p in model.parameters() if p.requires_grad]
+        if self.heatmap is not None:
+            self.heatmap.train()
+            self.params += list(self.heatmap.parameters())
 
     def __call__(self, batch: dict, segment_length: int | None = None) -> dict[str, float]:
         """segment_length=1: the single-frame stage (items of one frame; no action loss)."""
@@ -99,10 +111,15 @@ class TrainStep:
             out = self.forward(batch["frames"], batch["valid"], batch["intrinsics"], segment_length=segment_length)
         out = {k: v.float() for k, v in out.items()}
         losses = fhtp_loss(out, batch, self.cfg)
+        if self.heatmap is not None:
+            losses["heatmap"] = self.heatmap.loss(batch)
+            losses["total"] = losses["total"] + self.heatmap_weight * losses["heatmap"]
         if not torch.isfinite(losses["total"]):
             return {k: float(v.detach()) for k, v in losses.items()}
         self.optimizer.zero_grad(set_to_none=True)
         self.scaler.scale(losses["total"]).backward()
+        if self.heatmap is not None:
+            D.average_gradients(self.heatmap)  # outside DistributedDataParallel: average by hand
         if self.clip_norm > 0:
             self.scaler.unscale_(self.optimizer)
             torch.nn.utils.clip_grad_norm_(self.params, self.clip_norm)
@@ -235,10 +252,18 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
                                   num_workers=train_cfg.workers, collate_fn=collate_fn,
                                   drop_last=len(frame_sampler) > train_cfg.frame_batch_size)
         stages[:train_cfg.frame_epochs] = [("frames", frame_loader)] * train_cfg.frame_epochs
-    optimizer, scheduler = build_optimizer(model, train_cfg, steps_per_epoch=[len(stage_loader) for _, stage_loader in stages])
+    heatmap = JointHeatmapHead(model).to(device) if train_cfg.heatmap_weight > 0 else None
+    optimizer, scheduler = build_optimizer(model, train_cfg, steps_per_epoch=[len(stage_loader) for _, stage_loader in stages],
+                                           extra=heatmap)
     scaler = torch.amp.GradScaler("cuda", enabled=amp and device.type == "cuda")
     ema = ModelEMA(model, train_cfg.ema_decay) if train_cfg.ema_decay > 0 else None
+    if heatmap is not None:
+        heatmap.attach(model)  # after the EMA's copy of the model, which must not capture
     if state is not None:
+        if heatmap is not None:
+            load_state_exactly(heatmap, {k[len("aux.heatmap."):]: v for k, v in state.aux.items()
+                                         if k.startswith("aux.heatmap.")},
+                               f"{run_dir / LAST_STATE}: the heatmap head's weights", RunError)
         optimizer.load_state_dict(state.optimizer)
         scheduler.load_state_dict(state.scheduler)
         if state.scaler:
@@ -262,7 +287,8 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
 
     ddp_model = D.wrap_model(model, ctx)
     train_step = TrainStep(model, train_cfg.replace(amp=amp), device, optimizer=optimizer, scaler=scaler,
-                           forward=ddp_model, scheduler=scheduler if per_step_schedule(train_cfg) else None, ema=ema)
+                           forward=ddp_model, scheduler=scheduler if per_step_schedule(train_cfg) else None, ema=ema,
+                           heatmap=heatmap)
     history: list[dict] = []
     if start_epoch >= train_cfg.epochs:
         say(f"{run_dir}: already trained for {start_epoch} epochs (--epochs {train_cfg.epochs}); nothing to do")
@@ -311,7 +337,8 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
             save_train_state(run_dir / LAST_STATE, TrainState(
                 epoch=epoch + 1, optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(),
                 scaler=scaler.state_dict(), rng=rng_states, best=best, elapsed_s=elapsed,
-                ema=ema.state_dict() if ema is not None else {}))
+                ema=ema.state_dict() if ema is not None else {},
+                aux={f"aux.heatmap.{k}": v for k, v in heatmap.state_dict().items()} if heatmap is not None else {}))
             if improved:
                 save_checkpoint(run_dir / BEST, eval_model, labels, taxonomy, extra=meta)
         history.append(line)
@@ -333,8 +360,8 @@ def _train_epoch(ddp_model: torch.nn.Module, train_step: "TrainStep", batches, e
             raise FloatingPointError(f"training loss became {losses['total']} at epoch {epoch + 1}, step {steps + 1} "
                                      f"({', '.join(f'{k} {v:.3g}' for k, v in losses.items())}); lower --lr")
         steps += 1
-        for k in LOSS_KEYS:
-            sums[k] += losses[k]
+        for k, v in losses.items():  # LOSS_KEYS, and "heatmap" when the run has the head
+            sums[k] = sums.get(k, 0.0) + v
         if hasattr(batches, "set_postfix_str"):
             batches.set_postfix_str(_loss_text({k: v / steps for k, v in sums.items()}), refresh=False)
     return {k: v / max(steps, 1) for k, v in sums.items()}, steps
@@ -419,8 +446,9 @@ def _progress(loader, desc: str, enabled: bool):
 
 
 def _loss_text(means: dict[str, float]) -> str:
-    short = {"total": "loss", "action": "act", "pose2d": "2d", "depth": "z", "object": "obj", "hand_type": "type"}
-    return " ".join(f"{short[k]} {means[k]:.3f}" for k in LOSS_KEYS)
+    short = {"total": "loss", "action": "act", "pose2d": "2d", "depth": "z", "object": "obj", "hand_type": "type",
+             "heatmap": "hm"}
+    return " ".join(f"{short[k]} {means[k]:.3f}" for k in (*LOSS_KEYS, "heatmap") if k in means)
 
 
 def _epoch_text(line: dict, epochs: int, improved: bool) -> str:

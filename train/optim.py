@@ -39,6 +39,9 @@ class TrainConfig:
     # through encoder, local transformer and heads alone, with every loss but the action's.
     frame_epochs: int = 0
     frame_batch_size: int = 64
+    # > 0: the training-only joint-heatmap head (fhtp.train.heatmap) on the backbone's
+    # stride-16 map, its loss weighted by this; never exported.
+    heatmap_weight: float = 0.0
     weight_decay: float = 0.0
     grad_clip_norm: float = 1.0  # max global L2 norm of the gradients; 0 turns clipping off
     workers: int = 2  # DataLoader worker processes per rank
@@ -68,6 +71,7 @@ class TrainConfig:
         need(0 <= self.ema_decay < 1, "ema_decay", "must be in [0, 1) (0 = off)")
         need(0 <= self.frame_epochs < self.epochs, "frame_epochs", "must be >= 0 and below epochs")
         need(self.frame_batch_size >= 1, "frame_batch_size", "must be at least 1")
+        need(self.heatmap_weight >= 0, "heatmap_weight", "must be >= 0 (0 = off)")
         return self
 
     def to_dict(self) -> dict:
@@ -122,11 +126,14 @@ def lr_factor(cfg: TrainConfig, step: int, total_steps: int, warmup_steps: int) 
     return cfg.min_lr_ratio + (1.0 - cfg.min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
-def build_optimizer(model: torch.nn.Module, cfg: TrainConfig, steps_per_epoch: list[int] | None = None):
-    """Adam over the trainable parameters and the schedule: StepLR stepped once per epoch
-    (schedule=step), or warm-up + cosine stepped after every optimizer step (schedule=cosine;
-    steps_per_epoch, one count per epoch, sizes it; warm-up counts the first epoch's steps)."""
-    params = [p for p in model.parameters() if p.requires_grad]
+def build_optimizer(model: torch.nn.Module, cfg: TrainConfig, steps_per_epoch: list[int] | None = None,
+                    extra: torch.nn.Module | None = None):
+    """Adam over the trainable parameters (the model's, then those of `extra`, a training-only
+    head) and the schedule: StepLR stepped once per epoch (schedule=step), or warm-up + cosine
+    stepped after every optimizer step (schedule=cosine; steps_per_epoch, one count per epoch,
+    sizes it; warm-up counts the first epoch's steps)."""
+    modules = [model] + ([extra] if extra is not None else [])
+    params = [p for m in modules for p in m.parameters() if p.requires_grad]
     optimizer = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     if cfg.schedule == "cosine":
         steps = steps_per_epoch or [1] * cfg.epochs

@@ -74,6 +74,7 @@ class TrainState:
     best: dict = field(default_factory=dict)  # best validation score and its epoch
     elapsed_s: float = 0.0  # training wall time so far, for time-to-best figures
     ema: dict = field(default_factory=dict)  # ModelEMA.state_dict() tensors ({} without EMA)
+    aux: dict = field(default_factory=dict)  # training-only heads' weights, keys "aux.*" ({} without)
 
 
 def save_train_state(path: str | Path, state: TrainState) -> Path:
@@ -90,7 +91,7 @@ def save_train_state(path: str | Path, state: TrainState) -> Path:
             else:
                 plain[name] = value
         opt_json["state"][str(pid)] = plain
-    for name, value in state.ema.items():
+    for name, value in {**state.ema, **state.aux}.items():
         tensors[name] = value.detach().cpu().contiguous()
     rng_json = []
     for rank, rng in enumerate(state.rng):
@@ -153,6 +154,7 @@ def load_train_state(path: str | Path) -> TrainState:
         return TrainState(epoch=int(metadata["epoch"]), optimizer=optimizer,
                           scheduler=json.loads(metadata["scheduler"]), scaler=json.loads(metadata["scaler"]),
                           rng=rng, best=json.loads(metadata["best"]), elapsed_s=float(metadata["elapsed_s"]),
-                          ema={k: v for k, v in tensors.items() if k.startswith("ema")})
+                          ema={k: v for k, v in tensors.items() if k.startswith("ema")},
+                          aux={k: v for k, v in tensors.items() if k.startswith("aux.")})
     except (KeyError, ValueError, TypeError) as e:
         raise TrainStateError(f"{path}: malformed training state ({type(e).__name__}: {e})") from None

@@ -125,10 +125,11 @@ def stage_shares(latency_ms: dict, wall_s: float) -> dict[str, float]:
 def run_engine(bundle: Path, source: Path, *, precision: str, threads: int, micro_batch: int = 1,
                pose_mode: str = "segment", live: bool = False, fps: float | None = None,
                max_frames: int | None = None, timeout_s: float = 600.0, engine: str = "ort",
-               cache_dir: Path | None = None, allow_low_agreement: bool = False) -> EngineRun:
+               cache_dir: Path | None = None, allow_low_agreement: bool = False,
+               decode_threads: int | None = None) -> EngineRun:
     """Run the engine on `source` in a fresh interpreter and collect its figures. engine,
     cache_dir (OpenVINO's compile cache; its state before the run is recorded),
-    allow_low_agreement: as EngineOptions."""
+    allow_low_agreement, decode_threads (None: the engine's default): as EngineOptions."""
     cache_state = None
     if engine == "openvino":
         cache_state = "warm" if cache_dir is not None and any(Path(cache_dir).rglob("*.blob")) else "empty"
@@ -140,6 +141,8 @@ def run_engine(bundle: Path, source: Path, *, precision: str, threads: int, micr
                 "fps": None if Path(source).is_file() else fps,
                 "max_frames": max_frames, "out": str(out), "engine": engine,
                 "cache_dir": None if cache_dir is None else str(cache_dir), "allow_low_agreement": allow_low_agreement}
+        if decode_threads is not None:
+            args["decode_threads"] = decode_threads
         env = {**os.environ, "PYTHONWARNINGS": "ignore"}
         t_spawn = time.time()
         proc = subprocess.run([sys.executable, "-m", "fhtp.benchmarks.engine_worker", json.dumps(args)],

@@ -26,6 +26,7 @@ def main(argv: list[str]) -> int:
     t_imported = time.time()
     options = EngineOptions(precision=args["precision"], intra_op_threads=args["threads"],
                             micro_batch=args["micro_batch"], pose_mode=args["pose_mode"],
+                            decode_threads=args.get("decode_threads", EngineOptions.decode_threads),
                             engine=args.get("engine", "ort"), cache_dir=args.get("cache_dir"),
                             allow_low_agreement=bool(args.get("allow_low_agreement")))
     engine = Engine.load(args["bundle"], options)

@@ -66,6 +66,14 @@ def measure(bundle: Path, threads: int, rounds: int, clip_seconds: float, log=pr
                 runs.append(_run_record(r, "file", timings, k, threads))
                 log(f"  {engine} {precision} file{' cache ' + start if start else ''}: {r.sampled_fps:.1f} sampled fps, "
                     f"first result {r.cold_start['first_result']} s, peak RSS {r.peak_rss_mb:.0f} MB")
+        # The decoder's threads: the engine's default (one) against FFmpeg's own choice (one per
+        # core, which takes cores from inference), on the fastest precision of each engine.
+        for engine, precision in [("ort", "int8" if has_int8 else "fp32"), ("openvino", "int8" if has_int8 else "bf16")]:
+            cache = Path(tmp) / f"cache-{precision}" if engine == "openvino" else None
+            r = run_engine(bundle, clip, precision=precision, threads=threads, engine=engine, cache_dir=cache,
+                           allow_low_agreement=True, decode_threads=0)
+            runs.append(_run_record(r, "file", timings, k, threads))
+            log(f"  {engine} {precision} file, decoder threads FFmpeg's choice: {r.sampled_fps:.1f} sampled fps")
         for engine, precision in [("ort", "int8"), ("openvino", "int8"), ("openvino", "bf16")]:
             if precision == "int8" and not has_int8:
                 continue
@@ -111,7 +119,9 @@ def _limits(threads: int, log) -> list[dict]:
 
 
 def _run_record(r, kind: str, timings, k: int, threads: int) -> dict:
+    settings = r.summary.get("settings", {})
     d = {"engine": r.engine, "precision": r.precision, "kind": kind, "compile_cache": r.compile_cache,
+         "decode_threads": settings.get("decode_threads"), "decoder_threads": settings.get("decoder_threads"),
          "sampled_fps": round(r.sampled_fps, 2), "frames": r.frames, "peak_rss_mb": round(r.peak_rss_mb, 1),
          "cpu_of_machine": round(r.cpu_percent / 100 / r.cores, 3), "cold_start_s": r.cold_start,
          "update_ms": None if r.update_ms is None else round(r.update_ms, 2),
@@ -158,6 +168,17 @@ def markdown(result: dict) -> str:
     for graph in ("encoder", "local", "global"):
         lines.append("| " + graph + " | " + " | ".join(
             f"{g[(e, p, graph)]['median_ms']:.1f} / {g[(e, p, graph)]['p95_ms']:.1f}" for e, p in cols) + " |")
+    files = [r for r in result.get("end_to_end", []) if r["kind"] == "file"]
+    if files:
+        lines += ["", "| engine | precision | compile cache | decoder threads | sampled fps | inference bound fps | "
+                  "decode bound fps | of min(bounds) |", "|---|---|---|---:|---:|---:|---:|---:|"]
+        for r in files:
+            b = r.get("bounds_fps", {})
+            threads = r.get("decoder_threads")
+            lines.append(f"| {r['engine']} | {r['precision']} | {r['compile_cache'] or '-'} | "
+                         f"{threads if threads else '-'}{' (FFmpeg default)' if r.get('decode_threads') == 0 else ''} | "
+                         f"{r['sampled_fps']:.1f} | {b.get('inference', 0):.1f} | {b.get('decode', 0):.1f} | "
+                         f"{100 * r.get('bound_share', 0):.0f} % ({r.get('bound_by', '-')}) |")
     return "\n".join(lines)
 
 

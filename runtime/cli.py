@@ -80,6 +80,8 @@ def _intrinsics(value: str | None):
               help="Let ORT's idle threads busy-wait (faster hand-offs, burns CPU).")
 @click.option("--micro-batch", type=click.IntRange(min=1), default=1, show_default=True,
               help="Sampled frames per encoder call.")
+@click.option("--decode-threads", type=click.IntRange(min=0), default=1, show_default=True,
+              help="Video decoder threads (0 = FFmpeg's own choice, one per core; one leaves the cores to inference).")
 @click.option("--pose-mode", type=click.Choice(POSE_MODES), default="segment", show_default=True,
               help="segment: local graph every k sampled frames; sliding: every frame over the last k (lower pose latency, more compute).")
 @click.option("--intrinsics", "intrinsics", metavar="FX,FY,CX,CY[,W,H]|FILE",
@@ -101,7 +103,7 @@ def _intrinsics(value: str | None):
               help="Largest width of the annotated video and window.")
 @click.option("-q", "--quiet", is_flag=True, help="Only errors on stderr.")
 def main(source, model, out_dir, video_path, show, engine, precision, allow_low_agreement, cache_dir, compile_cache,
-         threads, spinning, micro_batch, pose_mode, intrinsics,
+         threads, spinning, micro_batch, decode_threads, pose_mode, intrinsics,
          realtime, fps, stall_timeout, overwrite, queue_size, max_frames, video_width, quiet):
     """Run FHTP on SOURCE: a video file, a camera index (0) or device (/dev/video0), an image
     folder or glob ("frames/*.png"), or a stream URL. Writes OUT/results.jsonl as results are
@@ -129,10 +131,11 @@ def main(source, model, out_dir, video_path, show, engine, precision, allow_low_
         options = EngineOptions(precision=precision, engine=engine, intra_op_threads=threads, spinning=spinning,
                                 allow_low_agreement=allow_low_agreement, compile_cache=compile_cache,
                                 cache_dir=None if cache_dir is None else str(cache_dir),
-                                micro_batch=micro_batch, pose_mode=pose_mode).check()
+                                micro_batch=micro_batch, pose_mode=pose_mode, decode_threads=decode_threads).check()
         plan.start(log)  # before the model loads: an output that cannot be written fails first
         try:
-            opened = open_source(source, fps=fps, warn=log, stall_timeout_s=stall_timeout)
+            opened = open_source(source, fps=fps, warn=log, stall_timeout_s=stall_timeout,
+                                 decode_threads=options.decode_threads)
         except BaseException:
             plan.abandon()
             raise

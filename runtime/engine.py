@@ -63,6 +63,8 @@ class EngineOptions:
     latency_hint, compile_cache, cache_dir: OpenVINO's PERFORMANCE_HINT and compiled-model
     cache (see SessionSettings).
     micro_batch: sampled frames per encoder call (1 = lowest latency).
+    decode_threads: the video decoder's threads for files and streams (0 = FFmpeg's own
+    choice, one per core); one leaves the other cores to inference.
     pose_mode: "segment" (local graph every k frames) or "sliding" (every frame, last k).
     smoothing_alpha / smoothing_margin: the smoothed action label (see ActionSmoother).
     verify: check file hashes when loading.
@@ -77,6 +79,7 @@ class EngineOptions:
     cache_dir: str | None = None
     allow_low_agreement: bool = False
     micro_batch: int = 1
+    decode_threads: int = 1
     pose_mode: str = "segment"
     smoothing_alpha: float = 0.5
     smoothing_margin: float = 0.1
@@ -87,6 +90,8 @@ class EngineOptions:
             raise EngineError(f"pose mode {self.pose_mode!r}: must be one of {', '.join(POSE_MODES)}")
         if self.micro_batch < 1:
             raise EngineError(f"micro-batch {self.micro_batch}: must be at least 1")
+        if self.decode_threads < 0:
+            raise EngineError(f"decode threads {self.decode_threads}: must be >= 0 (0 = FFmpeg's own choice)")
         if self.intra_op_threads < 0:
             raise EngineError(f"threads {self.intra_op_threads}: must be >= 0 (0 = one per core)")
         try:
@@ -236,7 +241,8 @@ class Run:
         self.engine = engine
         self.log = log or (lambda message: None)
         opened = not isinstance(source, Source)
-        self.source = open_source(source, fps=fps, warn=self.log, stall_timeout_s=stall_timeout_s) if opened else source
+        self.source = (open_source(source, fps=fps, warn=self.log, stall_timeout_s=stall_timeout_s,
+                                   decode_threads=engine.options.decode_threads) if opened else source)
         info = self.source.info
         self.realtime = realtime
         try:
@@ -388,5 +394,8 @@ class Run:
                            "rss_end_mb": round(rss_mb(), 1)},
                 "settings": {"spacing": self.engine.spacing, "queue_size": r.queue_size,
                              "micro_batch": self.engine.options.micro_batch,
+                             # asked, and what the video decoder reports it runs (None: not a video decoder)
+                             "decode_threads": self.engine.options.decode_threads,
+                             "decoder_threads": getattr(self.source, "decoder_threads", None),
                              "pose_mode": self.engine.options.pose_mode, "precision": self.engine.options.precision,
                              "precision_used": self.engine.precision_used, **self.engine.settings.to_dict()}}

@@ -96,7 +96,8 @@ class FrameReader:
         self.frames_sampled = 0  # every spacing-th frame, counted as it is queued for inference
         self.frames_dropped = 0  # sampled, then dropped because inference was behind (live only)
         self.problem: str | None = None  # why reading stopped early (truncation, decode error)
-        self.decode_stats = LatencyStats()  # grab + retrieve + preprocess of a sampled frame
+        # per sampled frame: grab + retrieve + preprocess, and grabbing the frames skipped before it
+        self.decode_stats = LatencyStats()
         self.started_at = 0.0
 
     # ------------------------------------------------------------------ consumer side
@@ -179,6 +180,7 @@ class FrameReader:
 
         try:
             index = 0
+            skipped_s = 0.0  # grabbing (decoding) the frames skipped since the last sampled one
             period = 1.0 / self.pace_fps
             while not self._stop:
                 if self.max_frames is not None and index >= self.max_frames:
@@ -197,8 +199,11 @@ class FrameReader:
                     break
                 self.frames_read += 1
                 arrived = due if self.realtime else t0
-                if index % self.spacing == 0:
-                    grab_s = time.perf_counter() - t0
+                if index % self.spacing:
+                    skipped_s += time.perf_counter() - t0
+                else:
+                    grab_s = time.perf_counter() - t0 + skipped_s
+                    skipped_s = 0.0
                     slot = self._acquire()  # may wait for the consumer: not decode time
                     if slot is None:
                         break

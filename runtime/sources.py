@@ -115,15 +115,19 @@ class CaptureSource(Source):
     so a source that opens but yields nothing fails at once, naming itself."""
 
     def __init__(self, target: str | int, name: str, kind: str, live: bool, warn=None,
-                 read_timeout_s: float | None = None):
+                 read_timeout_s: float | None = None, decode_threads: int = 0):
+        """decode_threads: FFmpeg's decoder threads for files and streams (0: its own choice,
+        one per core, which on a small machine competes with inference for the cores)."""
         super().__init__(warn)
         if kind == "camera":
             self._cap = cv2.VideoCapture(target)
-        elif read_timeout_s is not None:  # FFmpeg's own read timeout, so that a stalled stream returns
-            self._cap = cv2.VideoCapture(target, cv2.CAP_FFMPEG,
-                                         [cv2.CAP_PROP_READ_TIMEOUT_MSEC, max(1, int(read_timeout_s * 1000))])
         else:
-            self._cap = cv2.VideoCapture(target, cv2.CAP_FFMPEG)
+            params = []
+            if read_timeout_s is not None:  # FFmpeg's own read timeout, so that a stalled stream returns
+                params += [cv2.CAP_PROP_READ_TIMEOUT_MSEC, max(1, int(read_timeout_s * 1000))]
+            if decode_threads > 0:
+                params += [cv2.CAP_PROP_N_THREADS, int(decode_threads)]
+            self._cap = cv2.VideoCapture(target, cv2.CAP_FFMPEG, params)
         if not self._cap.isOpened():
             self._cap.release()
             raise SourceError(_unopenable(name, kind))
@@ -136,6 +140,8 @@ class CaptureSource(Source):
             raise SourceError(f"{name}: its first frame cannot be decoded")
         self._pending_first = True
         self._buffer: np.ndarray | None = None
+        # The threads the decoder reports it runs (0 where the backend does not say).
+        self.decoder_threads = max(0, int(self._cap.get(cv2.CAP_PROP_N_THREADS)))
         fps = self._cap.get(cv2.CAP_PROP_FPS)
         count = int(self._cap.get(cv2.CAP_PROP_FRAME_COUNT)) if kind == "video" else 0
         h, w = self._first.shape[:2]
@@ -213,13 +219,14 @@ class ImageSequenceSource(Source):
 
 
 def open_source(spec: str | int, *, fps: float | None = None, warn: Callable[[str], None] | None = None,
-                stall_timeout_s: float | None = None) -> Source:
+                stall_timeout_s: float | None = None, decode_threads: int = 0) -> Source:
     """Open what the user named: a camera index ("0") or device path (/dev/video0), a
     stream URL (rtsp://, http://, ...), an image folder, a glob ("frames/*.png"), an
     image file, or a video file. A digit string that names an existing file or folder is
     that path, not a camera (said on `warn`). fps overrides the frame rate of image
     sequences (and of sources that do not report one). stall_timeout_s: how long a
-    stream's read may wait for data. Raises SourceError with a one-line message."""
+    stream's read may wait for data. decode_threads: see CaptureSource. Raises SourceError
+    with a one-line message."""
     text = str(spec)
     if text.isdigit():
         if not os.path.exists(text):
@@ -232,7 +239,8 @@ def open_source(spec: str | int, *, fps: float | None = None, warn: Callable[[st
             raise SourceError(f"camera {text}: no such device")
         return CaptureSource(text, text, "camera", True, warn)
     if text.lower().startswith(STREAM_SCHEMES):
-        return CaptureSource(text, text, "stream", True, warn, read_timeout_s=stall_timeout_s)
+        return CaptureSource(text, text, "stream", True, warn, read_timeout_s=stall_timeout_s,
+                             decode_threads=decode_threads)
     path = Path(text)
     if path.is_dir():
         paths = [str(p) for p in path.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()]
@@ -250,7 +258,7 @@ def open_source(spec: str | int, *, fps: float | None = None, warn: Callable[[st
         raise SourceError(f"{text}: file is not readable (permission denied)")
     if path.suffix.lower() in IMAGE_EXTENSIONS:
         return ImageSequenceSource([text], text, fps, warn)
-    return CaptureSource(text, text, "video", False, warn)
+    return CaptureSource(text, text, "video", False, warn, decode_threads=decode_threads)
 
 
 def quiet_opencv() -> None:

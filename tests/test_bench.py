@@ -327,3 +327,18 @@ def test_without_mediapipe_the_peer_row_says_why(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "mediapipe", None)  # import mediapipe -> ImportError
     assert mediapipe_hands(tmp_path / "clip.mp4", 2) == {
         "skipped": "mediapipe is not installed (pip install mediapipe to add the peer row)"}
+
+
+def test_the_engines_table_names_each_file_runs_decoder_threads_and_bound():
+    from fhtp.benchmarks.engines import markdown
+
+    graphs = [{"engine": "ort", "precision": "int8", "graph": g, "median_ms": 10.0, "p95_ms": 12.0}
+              for g in ("encoder", "local", "global")]
+    run = {"kind": "file", "engine": "ort", "precision": "int8", "compile_cache": None, "sampled_fps": 45.0,
+           "bounds_fps": {"inference": 50.0, "decode": 300.0}, "bound_by": "inference", "bound_share": 0.9}
+    table = markdown({"graphs": graphs, "end_to_end": [{**run, "decode_threads": 1, "decoder_threads": 1},
+                                                       {**run, "decode_threads": 0, "decoder_threads": 2},
+                                                       {**run, "kind": "live"}]})
+    rows = [line for line in table.splitlines() if line.startswith("| ort |")]
+    assert rows == ["| ort | int8 | - | 1 | 45.0 | 50.0 | 300.0 | 90 % (inference) |",
+                    "| ort | int8 | - | 2 (FFmpeg default) | 45.0 | 50.0 | 300.0 | 90 % (inference) |"]

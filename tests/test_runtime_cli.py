@@ -84,6 +84,14 @@ def test_int8_runs_the_int8_graphs(tmp_path_factory, clip, tmp_path):
     assert summary["settings"]["precision"] == "int8" and summary["frames"]["pose_results"] == 11
 
 
+def test_decode_threads_reach_the_decoder_and_the_summary(bundle, tmp_path):
+    mp4 = write_clip(tmp_path / "clip.mp4", frames=9, width=160, height=90)
+    r = fhtp_run(mp4, "--model", bundle, "--out", tmp_path / "out", "--decode-threads", "2")
+    assert r.exit_code == 0, r.output
+    settings = json.loads((tmp_path / "out" / "summary.json").read_text())["settings"]
+    assert settings["decode_threads"] == 2 and settings["decoder_threads"] == 2
+
+
 def test_int8_request_on_an_fp32_bundle_is_refused(bundle, clip, tmp_path):
     assert_one_line_error(fhtp_run(clip, "--model", bundle, "--out", tmp_path, "--precision", "int8"),
                           "has no int8 graphs (it has fp32)")

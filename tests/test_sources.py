@@ -59,6 +59,21 @@ def test_skipped_frames_are_grabbed_but_not_decoded():
     assert src.frames_grabbed == 20 and src.retrieved == 5
 
 
+def test_decode_time_of_a_sampled_frame_includes_grabbing_the_skipped_ones():
+    src = CountingSource(12, delay_s=0.004)
+    reader = FrameReader(src, spacing=3, input_size=(32, 18)).start()
+    for slot in reader:
+        reader.release(slot)
+    # 3 grabs of 4 ms per sampled frame (the first has none skipped before it)
+    assert reader.decode_stats.count == 4 and reader.decode_stats.summary()["p50_ms"] >= 11.0
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_video_files_decoder_runs_the_threads_asked(tmp_path, threads):
+    src = open_source(write_clip(tmp_path / "a.mp4", frames=4), decode_threads=threads)
+    assert src.decoder_threads == threads
+
+
 def _consume_slowly(reader: FrameReader, seconds_per_frame: float) -> list[int]:
     seen = []
     for slot in reader:

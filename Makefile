@@ -45,7 +45,7 @@ demo-model: venv
 	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(DEMO_DATA) --cache-dir $(DEMO_DATA)-cache \
 		--out $(DEMO_RUN) --seed 0 --channels-last --threads 1 --no-progress
 	$(VENV)/bin/fhtp-export $(DEMO_RUN)/best.safetensors --out runtime/demo/bundle --int8 --force
-	$(VENV)/bin/python -m fhtp.train.synth.video runtime/demo/sample.mp4 \
+	$(VENV)/bin/python -m fhtp.train.data.synth.video runtime/demo/sample.mp4 \
 		--actions open_juice_bottle,pour_juice_bottle,drink_soda_can --seed 1 --subject 1
 	$(VENV)/bin/python -m fhtp.train.curves $(DEMO_RUN) docs/learning_curves.png --title "tiny preset on the generated FPHA benchmark"
 	$(VENV)/bin/fhtp-run --out runs/demo-sheet --video runs/demo-sheet/demo.mp4 --overwrite

@@ -71,7 +71,7 @@ def build_train_model(backbone: str, width: int, height: int, seed: int = 0):
 
 
 def random_batch(cfg, clips: int, seed: int = 0) -> dict[str, torch.Tensor]:
-    """A clip batch of the data layer's shapes, random content (fhtp.train.data's contract)."""
+    """A clip batch of the data layer's shapes, random content (fhtp.train.data.dataset's contract)."""
     g = torch.Generator().manual_seed(seed)
     K, H, W, J = cfg.clip_length, cfg.input_height, cfg.input_width, cfg.num_joints
     f = 0.9 * W

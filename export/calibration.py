@@ -2,7 +2,7 @@
 
 Folder images are prepared as the runtime prepares a source frame: centre-cropped to the
 model's aspect ratio, resized to the input size (area interpolation), in the model's
-colour order. "synth" uses fhtp.train.synth's generated clips (random frames when the
+colour order. "synth" uses fhtp.train.data.synth's generated clips (random frames when the
 generator is not importable; the manifest says which).
 """
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Fresh inputs for checking exported graphs: clips of frames with padding masks and intrinsics.
 
 Parity, INT8 calibration and INT8 agreement all run on inputs other than the trace
-inputs (export/graphs.py): random frames, and generated frames (fhtp.train.synth) when
+inputs (export/graphs.py): random frames, and generated frames (fhtp.train.data.synth) when
 the generator is importable.
 """
 from __future__ import annotations
@@ -141,16 +141,16 @@ _TREES: dict[tuple, Path] = {}
 
 def generated_clips(cfg: FHTPConfig, split: str, which: GeneratedSet) -> tuple[ClipBatch | None, str]:
     """Every evaluation clip of `split` ("train" or "test") of a generated tree (made once per
-    process), or (None, why not) when fhtp.train.synth is not importable or its data layer
+    process), or (None, why not) when fhtp.train.data.synth is not importable or its data layer
     refuses what it generated (its own SynthError / DataError; the caller falls back to random
     frames and records why)."""
     try:
-        from fhtp.train.data import collate_clips, open_dataset
-        from fhtp.train.sequences import DataError
-        from fhtp.train.synth import SynthConfig, SynthError, generate
-        from fhtp.train.synth.actions import ACTIONS
+        from fhtp.train.data.dataset import collate_clips, open_dataset
+        from fhtp.train.data.sequences import DataError
+        from fhtp.train.data.synth import SynthConfig, SynthError, generate
+        from fhtp.train.data.synth.actions import ACTIONS
     except ImportError as e:
-        return None, f"fhtp.train.synth not importable: {e}"
+        return None, f"fhtp.train.data.synth not importable: {e}"
     key = (cfg.num_hands, cfg.input_width, cfg.input_height, which)
     try:
         tree = _TREES.get(key)

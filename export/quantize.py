@@ -9,7 +9,7 @@ MIN_SPEEDUP faster than FP32; the manifest records every measurement and why the
 The hand-type text table is never quantized (its Gather is excluded).
 
 Agreement figures (manifest.quantization["agreement"]) compare the INT8 chain with the FP32
-chain on validation clips (generated ones when fhtp.train.synth is importable): action
+chain on validation clips (generated ones when fhtp.train.data.synth is importable): action
 argmax after every segment (as streaming reports it), hand-type and object argmax per real
 frame, and the joint displacement / MEPE change in mm.
 """

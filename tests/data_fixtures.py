@@ -15,7 +15,7 @@ NATIVE_ARGS = dict(format="fpha", subjects=2, test_subjects=1, sequences_per_act
 
 def make_tree(tmp_path_factory, name: str, **kwargs) -> Path:
     """Generate (once per session) and return a tree under the session's base temp dir."""
-    from fhtp.train.synth.generate import SynthConfig, generate
+    from fhtp.train.data.synth.generate import SynthConfig, generate
 
     root = tmp_path_factory.getbasetemp() / f"data-{name}"
     if not (root / "synth_summary.json").is_file():

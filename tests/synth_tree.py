@@ -14,7 +14,7 @@ SMALL_SETS = ["input_width=64", "input_height=48", "d_model=32", "num_heads=2", 
 
 
 def small_fpha_tree(tmp_path_factory) -> Path:
-    from fhtp.train.synth.generate import SynthConfig, generate
+    from fhtp.train.data.synth.generate import SynthConfig, generate
 
     root = tmp_path_factory.getbasetemp() / "synth-fpha-small"
     if not (root / "synth_summary.json").is_file():

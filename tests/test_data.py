@@ -13,9 +13,9 @@ from data_fixtures import FPHA_ARGS, H2O_ARGS, copy_tree, make_tree, small_cfg
 
 from fhtp.models.checkpoint import Labels
 from fhtp.models.taxonomy import load_taxonomy
-from fhtp.train.augment import AugmentConfig
-from fhtp.train.data import ClipDataset, DatasetInfo, collate_clips, describe_dataset, open_dataset, project
-from fhtp.train.sequences import DataError, SequenceRecord
+from fhtp.train.data.augment import AugmentConfig
+from fhtp.train.data.dataset import ClipDataset, DatasetInfo, collate_clips, describe_dataset, open_dataset, project
+from fhtp.train.data.sequences import DataError, SequenceRecord
 
 KEYS = {"frames": torch.uint8, "valid": torch.bool, "intrinsics": torch.float32, "joints2d": torch.float32,
         "joints3d": torch.float32, "joints_valid": torch.bool, "object": torch.int64, "hand_type": torch.int64,
@@ -245,7 +245,7 @@ def test_a_hand_at_the_camera_plane_carries_no_pose(fpha_tree, tmp_path):
 
 
 def test_a_generated_fpha_tree_holds_out_a_validation_subject(tmp_path_factory, fpha_tree):
-    from fhtp.train.data import NoValidationSplit
+    from fhtp.train.data.dataset import NoValidationSplit
 
     root = make_tree(tmp_path_factory, "fpha-3subjects", format="fpha", subjects=3, sequences_per_action=2, seed=0,
                      actions=("pour_milk",), frame_size=(48, 32), duration_scale=0.12)

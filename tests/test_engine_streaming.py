@@ -212,8 +212,8 @@ def _generated_sequence(folder):
     """A sequence rendered by fhtp-synth (FPHA layout: a folder of JPEG frames)."""
     import cv2
 
-    from fhtp.train.synth.actions import ACTIONS
-    from fhtp.train.synth.generate import SynthConfig, generate
+    from fhtp.train.data.synth.actions import ACTIONS
+    from fhtp.train.data.synth.generate import SynthConfig, generate
 
     generate(SynthConfig(out=str(folder / "synth"), subjects=2, sequences_per_action=1, actions=(ACTIONS[0].name,),
                          frame_size=(160, 120), duration_scale=0.3))

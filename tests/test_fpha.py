@@ -8,11 +8,11 @@ import pytest
 
 from data_fixtures import FPHA_ARGS, NATIVE_ARGS, copy_tree, make_tree
 
-from fhtp.train import fpha
-from fhtp.train.data import project
-from fhtp.train.sequences import DataError, DataGapWarning
-from fhtp.train.synth.generate import Job, SynthConfig, intrinsics_matrix, simulate
-from fhtp.train.synth.render import SequenceRenderer
+from fhtp.train.data import fpha
+from fhtp.train.data.dataset import project
+from fhtp.train.data.sequences import DataError, DataGapWarning
+from fhtp.train.data.synth.generate import Job, SynthConfig, intrinsics_matrix, simulate
+from fhtp.train.data.synth.render import SequenceRenderer
 
 
 @pytest.fixture(scope="module")

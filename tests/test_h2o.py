@@ -8,8 +8,8 @@ import pytest
 
 from data_fixtures import H2O_ARGS, copy_tree, make_tree
 
-from fhtp.train import h2o
-from fhtp.train.sequences import DataError, GapLog
+from fhtp.train.data import h2o
+from fhtp.train.data.sequences import DataError, GapLog
 
 
 @pytest.fixture(scope="module")
@@ -137,8 +137,8 @@ def test_a_generated_hand_behind_the_camera_is_flagged_not_annotated(tmp_path_fa
     # This seed moves a hand behind the camera plane; the writer must flag it 0 rather than
     # write a pose that H2O's loader (rightly) refuses.
     from fhtp.models.config import preset_config
-    from fhtp.train.data import open_dataset
-    from fhtp.train.synth.actions import ACTIONS
+    from fhtp.train.data.dataset import open_dataset
+    from fhtp.train.data.synth.actions import ACTIONS
 
     root = make_tree(tmp_path_factory, "h2o-behind", format="h2o", subjects=2, sequences_per_action=1,
                      frame_size=(64, 48), duration_scale=0.35, seed=11, actions=tuple(a.name for a in ACTIONS[:9]))

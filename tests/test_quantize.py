@@ -102,8 +102,8 @@ def run_chain(folder, precision, clips, cfg):
 
 
 def generated(cfg):
-    from fhtp.train.data import collate_clips, open_dataset
-    from fhtp.train.synth import SynthConfig, generate
+    from fhtp.train.data.dataset import collate_clips, open_dataset
+    from fhtp.train.data.synth import SynthConfig, generate
 
     import tempfile
     from pathlib import Path

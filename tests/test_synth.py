@@ -11,11 +11,11 @@ from click.testing import CliRunner
 from data_fixtures import FPHA_ARGS, H2O_ARGS, make_tree
 
 from fhtp.models.taxonomy import load_taxonomy
-from fhtp.train.synth.actions import ACTIONS
-from fhtp.train.synth.cli import main as synth_main
-from fhtp.train.synth.generate import Job, SynthConfig, generate, intrinsics_matrix, simulate
-from fhtp.train.synth.hand import POSE_LIMITS, HandShape, clip_pose, forward_kinematics
-from fhtp.train.synth.poses import SPEC_BY_NAME, TIP, fit_grip, spec
+from fhtp.train.data.synth.actions import ACTIONS
+from fhtp.train.data.synth.cli import main as synth_main
+from fhtp.train.data.synth.generate import Job, SynthConfig, generate, intrinsics_matrix, simulate
+from fhtp.train.data.synth.hand import POSE_LIMITS, HandShape, clip_pose, forward_kinematics
+from fhtp.train.data.synth.poses import SPEC_BY_NAME, TIP, fit_grip, spec
 from fhtp.runtime.skeleton import PARENTS
 
 
@@ -110,7 +110,7 @@ def test_a_hand_that_leaves_the_view_is_labelled_invisible():
     cfg = SynthConfig(seed=0)
     K = intrinsics_matrix(cfg.native, (1920, 1080))
     drink = [a.name for a in ACTIONS].index("drink_soda_can")
-    from fhtp.train.synth.generate import final_types, visibility
+    from fhtp.train.data.synth.generate import final_types, visibility
     seen_invisible = False
     for i in range(3):
         sim, _ = simulate(cfg, Job(1, drink, i))
@@ -193,7 +193,7 @@ def test_cli_refuses_to_overwrite_a_non_empty_folder(tmp_path):
 def test_large_frame_defocus_blurs_by_the_requested_sigma(sigma):
     # At 1080p a sequence's defocus sigma reaches 4.4 px and goes through a stack blur: its
     # width must be the requested one (a blurred step edge's derivative is the kernel).
-    from fhtp.train.synth.render import defocus
+    from fhtp.train.data.synth.render import defocus
 
     img = np.zeros((1080, 1920, 3), np.uint8)
     img[:, 960:] = 200
@@ -209,7 +209,7 @@ def test_small_frame_defocus_is_opencvs_gaussian():
     # 480x270 frames (sigma <= 1.1 px) keep their bytes: the same Gaussian blur as before.
     import cv2
 
-    from fhtp.train.synth.render import defocus
+    from fhtp.train.data.synth.render import defocus
 
     img = np.random.default_rng(0).integers(0, 256, (270, 480, 3), dtype=np.uint8)
     out = img.copy()
@@ -220,7 +220,7 @@ def test_small_frame_defocus_is_opencvs_gaussian():
 def test_every_taxonomy_type_occurs_in_a_default_tree():
     # What `fhtp-synth --format fpha` writes by default, simulated without rendering: every
     # hand type the model's head learns must label some frames (after the visibility check).
-    from fhtp.train.synth.generate import final_types, visibility
+    from fhtp.train.data.synth.generate import final_types, visibility
 
     cfg = SynthConfig()
     nat = cfg.native
@@ -239,7 +239,7 @@ def test_every_taxonomy_type_occurs_in_a_default_tree():
 @pytest.mark.parametrize("fmt,subjects,test,val", [("fpha", 6, [5, 6], [4]), ("fpha", 3, [3], [2]), ("fpha", 2, [2], []),
                                                    ("h2o", 4, [4], [3]), ("h2o", 2, [2], [])])
 def test_default_splits_hold_out_a_validation_subject_when_one_can_be_spared(fmt, subjects, test, val):
-    from fhtp.train.synth.generate import split_of
+    from fhtp.train.data.synth.generate import split_of
 
     cfg = SynthConfig(format=fmt, subjects=subjects).validate()
     splits = {k: split_of(cfg, k) for k in range(1, subjects + 1)}

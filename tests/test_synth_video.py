@@ -3,8 +3,8 @@ import cv2
 import pytest
 from click.testing import CliRunner
 
-from fhtp.train.synth.generate import SynthError
-from fhtp.train.synth.video import main, write_sample_video
+from fhtp.train.data.synth.generate import SynthError
+from fhtp.train.data.synth.video import main, write_sample_video
 
 
 def test_a_generated_clip_reads_back_as_a_video(tmp_path):

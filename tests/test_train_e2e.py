@@ -14,7 +14,7 @@ from synth_tree import SMALL_SETS, small_fpha_tree
 from fhtp.models.config import preset_config
 from fhtp.models.network import FHTP
 from fhtp.train.cli import eval_main, train_main
-from fhtp.train.data import collate_clips
+from fhtp.train.data.dataset import collate_clips
 from fhtp.train.experiment import DataSpec, prepare_data
 from fhtp.train.loop import fit
 from fhtp.train.losses import fhtp_loss

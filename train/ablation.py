@@ -63,7 +63,7 @@ def run_one(setting: Setting, seed: int, prepared, test_set, spec, base_override
     from torch.utils.data import DataLoader
 
     from fhtp.models.checkpoint import load_checkpoint
-    from fhtp.train.data import collate_clips
+    from fhtp.train.data.dataset import collate_clips
     from fhtp.train.evaluate import compute_report, predict
     from fhtp.train.experiment import build_model, checkpoint_extra
     from fhtp.train.loop import BEST, fit

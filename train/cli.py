@@ -214,7 +214,7 @@ def evaluate_checkpoint(checkpoint, data_kind: str, root: str, split: str = "tes
     from .experiment import DataSpec, data_facts, open_split
 
     ckpt = load_checkpoint(checkpoint)  # refuses pickles and mis-shaped weights with one line
-    from .data import collate_clips, describe_dataset
+    from .data.dataset import collate_clips, describe_dataset
 
     cfg = ckpt.config
     info = describe_dataset(data_kind, root, ckpt.taxonomy)

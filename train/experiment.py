@@ -35,7 +35,7 @@ class DataSpec:
 
 def open_split(spec: DataSpec, split: str, cfg: FHTPConfig, taxonomy: Taxonomy, *, training: bool, seed: int = 0):
     """The data layer's dataset for one split (see the clip-batch contract)."""
-    from .data import open_dataset
+    from .data.dataset import open_dataset
 
     return open_dataset(spec.data, spec.root, split, cfg, training=training, cache_dir=spec.cache_dir, seed=seed,
                         taxonomy=taxonomy, hand_type_labels=spec.hand_type_labels)
@@ -74,7 +74,7 @@ def prepare_data(spec: DataSpec, cfg: FHTPConfig, overrides: list[str], seed: in
     """Fit the config's label spaces to the dataset, then open its train (and val) split.
     A tree without a validation split (fhtp-synth with no subject to spare) trains without
     one: val_set None and val_note says why."""
-    from .data import NoValidationSplit, describe_dataset
+    from .data.dataset import NoValidationSplit, describe_dataset
 
     taxonomy = load_taxonomy(cfg.taxonomy)
     info = describe_dataset(spec.data, spec.root, taxonomy)

@@ -184,7 +184,7 @@ def amp_available(device: torch.device, log: Callable[[str], None] = print) -> b
 
 
 def _default_collate():
-    from .data import collate_clips
+    from .data.dataset import collate_clips
 
     return collate_clips
 

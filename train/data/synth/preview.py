@@ -1,6 +1,6 @@
 """A picture of generated frames: 12 actions mid-manipulation in a 4 x 3 grid (docs/synth_frames.png).
 
-    python -m fhtp.train.synth.preview docs/synth_frames.png
+    python -m fhtp.train.data.synth.preview docs/synth_frames.png
 """
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Measure the data layer's throughput: clips through a DataLoader with and without the
 decode cache, in sampled frames per second (the number the training loop consumes).
 
-    python -m fhtp.train.data_bench ROOT [--data synth] [--preset tiny] [--workers 2] [--items 64]
+    python -m fhtp.train.data.data_bench ROOT [--data synth] [--preset tiny] [--workers 2] [--items 64]
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ def measure(data: str, root: str, preset: str = "tiny", workers: int = 2, items:
 
     from fhtp.models.config import preset_config
 
-    from .data import collate_clips, describe_dataset, open_dataset
+    from .dataset import collate_clips, describe_dataset, open_dataset
 
     info = describe_dataset(data, root)
     cfg = preset_config(preset, num_hands=info.num_hands, num_actions=len(info.labels.actions),

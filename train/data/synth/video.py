@@ -1,7 +1,7 @@
 """A generated clip as an ordinary video file: the demo model's sample clip, and test input
 for fhtp-run that looks like what a camera would give.
 
-    python -m fhtp.train.synth.video sample.mp4 --actions open_juice_bottle,pour_juice_bottle --seed 1
+    python -m fhtp.train.data.synth.video sample.mp4 --actions open_juice_bottle,pour_juice_bottle --seed 1
 
 Each action is one generated sequence of the same subject, one after the other, at 30 fps
 (FPHA's rate), written with OpenCV's mp4v codec. Same arguments, same frames.

@@ -16,17 +16,17 @@
                   (-1 = unknown / not annotated; padding frames are -1 too)
     frame_index   int64 (K,) the dataset's frame numbers (-1 for padding)
     sequence      str, the video id
-J = 21 * num_hands, left hand first; conventions in fhtp.train.sequences.
+J = 21 * num_hands, left hand first; conventions in fhtp.train.data.sequences.
 training=True: one item per covering window, each drawing a random window of its
 sequence and a random augmentation (seeded by seed, the epoch set with set_epoch, and
 the item index); training=False: the deterministic covering windows of every sequence,
 one item per window, no augmentation.
 
-Data sources: fpha and h2o read the real datasets' layouts (fhtp.train.fpha, .h2o);
+Data sources: fpha and h2o read the real datasets' layouts (fhtp.train.data.fpha, .h2o);
 synth reads a tree written by fhtp-synth (its synth_summary.json says which layout and
 gives the label names, and which subjects are held out for validation: FPHA's layout has
-no validation list, see fhtp.train.fpha). Hand-type labels: hand_type_labels is a folder in either format
-(fhtp.train.hand_type_labels); None uses `<root>/hand_types` when it exists, otherwise
+no validation list, see fhtp.train.data.fpha). Hand-type labels: hand_type_labels is a folder in either format
+(fhtp.train.data.hand_type_labels); None uses `<root>/hand_types` when it exists, otherwise
 every frame's hand type is -1.
 """
 from __future__ import annotations

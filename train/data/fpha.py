@@ -11,7 +11,7 @@ Layout under the dataset root:
         "Training N", N lines "Subject_k/<action>/<seq> <label>", "Test M", M lines
 World -> colour camera (mm): X_cam = R X_world + t with CAM_EXTR_R, CAM_EXTR_T_MM below;
 colour intrinsics at 1920x1080 in INTRINSICS. Conventions after loading: see
-fhtp.train.sequences. One (right) hand; objects are numbered in order of first
+fhtp.train.data.sequences. One (right) hand; objects are numbered in order of first
 appearance in action_object_info.txt, as HTT does.
 
 Splits: "train" and "test" are the file's Training and Test lists, except that "val"

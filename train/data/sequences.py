@@ -21,7 +21,7 @@ Conventions (the one place they are written down; FPHA and H2O convert to these)
   (ignored by the losses, never read as class 0). A hand whose pose is not annotated
   in a frame has joints_valid False there (H2O's per-hand flag 0, an FPHA frame
   without a skeleton line). The clip loader also masks a hand with any joint less than
-  0.1 m in front of the camera (fhtp.train.data.MIN_POSE_DEPTH_M): its projection is
+  0.1 m in front of the camera (fhtp.train.data.dataset.MIN_POSE_DEPTH_M): its projection is
   meaningless, and a single such frame would dominate an L1 pose loss.
 """
 from __future__ import annotations

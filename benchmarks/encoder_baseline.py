@@ -67,7 +67,7 @@ def export_graphs(preset: str, folder: Path, calibration_frames: int) -> tuple[d
     import torch
     import torchvision
 
-    from fhtp.export.graphs import export_graph, quiet_exporter
+    from fhtp.export.graph_export import export_graph, quiet_exporter
     from fhtp.export.inputs import generated_frames
     from fhtp.export.manifest import model_manifest
     from fhtp.export.quantize import QuantSettings, quantize_dynamic_matmul, quantize_qdq
@@ -93,7 +93,7 @@ def export_graphs(preset: str, folder: Path, calibration_frames: int) -> tuple[d
 
 def feeds_for(manifest) -> dict[str, dict[str, np.ndarray]]:
     """Batch-1 inputs per variant graph: the contract's for ours, a float NCHW frame for the baseline."""
-    from .graphs import contract_inputs
+    from .graph_latency import contract_inputs
 
     W, H = manifest.input.size
     ours = {spec.name: contract_inputs(spec, manifest, 1) for spec in GRAPHS}

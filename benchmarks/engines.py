@@ -27,7 +27,7 @@ from fhtp.runtime.errors import FhtpCommand, FhtpError
 from fhtp.runtime.sessions import OPENVINO_EXTRA, openvino_missing
 
 from .endtoend import render_clip, run_engine, stage_shares
-from .graphs import bench_graphs
+from .graph_latency import bench_graphs
 from .machine import describe_machine, load_average
 from .peers import mediapipe_hands
 from .profile import openvino_profile

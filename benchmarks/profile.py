@@ -25,7 +25,7 @@ from fhtp.runtime.bundle import Manifest
 from fhtp.runtime.graph_spec import GRAPHS, GRAPHS_BY_NAME, graph_file
 from fhtp.runtime.sessions import SessionSettings
 
-from .graphs import contract_inputs
+from .graph_latency import contract_inputs
 
 CONV_WEIGHT_INPUT = {"Conv": 1, "FusedConv": 1, "QLinearConv": 3}
 

@@ -70,7 +70,7 @@ def _time_global(path: Path, K: int, D: int, threads: SessionSettings, plan: Tim
 def bench_scaling(bundle: Path, config: dict, threads: int, plan: TimingPlan, quick: bool,
                   log: Callable[[str], None] = print) -> list[ScalingPoint]:
     """Encoder (batch 1) at every size and global graph (B = 1) at every K, FP32."""
-    from fhtp.export.graphs import export_graph
+    from fhtp.export.graph_export import export_graph
     from fhtp.models.checkpoint import random_init_checkpoint
     from fhtp.models.config import FHTPConfig
 

@@ -18,9 +18,9 @@ from typing import Callable
 from fhtp.runtime.bundle import Manifest, graph_file
 
 from .bundle_source import BenchBundle, have_torch
-from .cost import bench_costs
+from .graph_flops import bench_costs
 from .endtoend import EngineRun, EngineRunError, render_clip, run_engine
-from .graphs import GraphTiming, bench_graphs
+from .graph_latency import GraphTiming, bench_graphs
 from .machine import LoadMonitor, describe_machine, wait_for_quiet
 from .options import BenchError, BenchOptions, Plans
 from .peak import peak_section, run_kernels

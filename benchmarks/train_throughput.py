@@ -93,7 +93,7 @@ def random_batch(cfg, clips: int, seed: int = 0) -> dict[str, torch.Tensor]:
 def forward_gflop_per_frame(model) -> float:
     """Forward FLOPs of the whole network per frame: the exporter's per-graph counts (encoder per
     frame, local graph per segment of k, global graph per clip of K) brought to one frame."""
-    from fhtp.export.cost import count_costs
+    from fhtp.export.flop_count import count_costs
 
     cfg = model.cfg
     costs = count_costs(model)  # leaves the model in eval mode

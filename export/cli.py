@@ -15,7 +15,7 @@ import click
 
 from fhtp.runtime.errors import FhtpCommand, FhtpError
 
-from .graphs import DEFAULT_EXPORTER, EXPORTERS
+from .graph_export import DEFAULT_EXPORTER, EXPORTERS
 
 
 def _log(message: str) -> None:

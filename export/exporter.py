@@ -23,9 +23,9 @@ from fhtp.runtime.bundle import (GRAPHS, MANIFEST_NAME, METADATA_KEY, Manifest, 
                                  write_manifest)
 from fhtp.runtime.sessions import ort_session
 
-from .cost import count_costs
+from .flop_count import count_costs
 from .errors import ExportError
-from .graphs import DEFAULT_EXPORTER, OPSET, check_contract, export_graph, graph_opset
+from .graph_export import DEFAULT_EXPORTER, OPSET, check_contract, export_graph, graph_opset
 from .inputs import parity_clips
 from .manifest import model_manifest
 from .parity import GraphChain, Tolerance, measure_parity, parity_failures

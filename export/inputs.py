@@ -1,7 +1,7 @@
 """Fresh inputs for checking exported graphs: clips of frames with padding masks and intrinsics.
 
 Parity, INT8 calibration and INT8 agreement all run on inputs other than the trace
-inputs (export/graphs.py): random frames, and generated frames (fhtp.train.data.synth) when
+inputs (export/graph_export.py): random frames, and generated frames (fhtp.train.data.synth) when
 the generator is importable.
 """
 from __future__ import annotations

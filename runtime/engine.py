@@ -32,7 +32,7 @@ from .agreement import precision_refusal
 from .bundle import ENCODER, GLOBAL, LOCAL, BundleError, Manifest, load_manifest
 from .errors import FhtpError
 from .geometry import FrameGeometry, Intrinsics, IntrinsicsSpec, intrinsics_from_dict
-from .graphs import open_graph
+from .graph_runners import open_graph
 from .reader import FrameReader, FrameSlot
 from .sessions import GRAPH_PRECISION, SessionError, SessionSettings, check_precision
 from .results import RESULTS_SCHEMA, RESULTS_VERSION, Result

@@ -12,7 +12,7 @@ import pytest
 from click.testing import CliRunner
 
 from fhtp.benchmarks.cli import main
-from fhtp.benchmarks.cost import costs_from_manifest
+from fhtp.benchmarks.graph_flops import costs_from_manifest
 from fhtp.benchmarks.endtoend import stage_shares
 from fhtp.benchmarks.peak import KernelResult, PeakRun, peak_section
 from fhtp.benchmarks.timing import Latency, TimingPlan, time_calls
@@ -283,7 +283,7 @@ def test_openvino_runs_bf16_beside_the_bundles_precisions():
 
 @needs_openvino
 def test_the_per_graph_table_times_both_engines_in_the_same_rounds(bundle):
-    from fhtp.benchmarks.graphs import bench_graphs
+    from fhtp.benchmarks.graph_latency import bench_graphs
     from fhtp.runtime.bundle import load_manifest
 
     timings = bench_graphs(bundle, load_manifest(bundle), [], [1], 1, TimingPlan(1, 3, 3, 0.0), log=lambda m: None,

@@ -19,7 +19,7 @@ from click.testing import CliRunner
 
 from fhtp.export import ExportError, export_bundle
 from fhtp.export.cli import main as export_cli
-from fhtp.export.graphs import OPSET, graph_opset
+from fhtp.export.graph_export import OPSET, graph_opset
 from fhtp.models.checkpoint import Labels, save_checkpoint
 from fhtp.models.taxonomy import load_taxonomy
 from fhtp.runtime.bundle import (GRAPHS, LOCAL, MANIFEST_NAME, METADATA_KEY, TEXT_TABLE_INITIALIZER, StreamSpec,
@@ -231,7 +231,7 @@ def test_manifest_counts_flops_and_parameters_per_graph(one_hand):
 
 
 def test_fhtp_bench_counts_a_bundle_without_costs_with_the_exporters_counter(one_hand):
-    from fhtp.benchmarks.cost import bench_costs
+    from fhtp.benchmarks.graph_flops import bench_costs
 
     counted = bench_costs(SimpleNamespace(cost={}), one_hand.model)
     assert counted["source"].startswith("counted by fhtp-bench")

@@ -14,7 +14,7 @@ from fhtp.runtime import cli
 from fhtp.runtime.bundle import (GLOBAL, GRAPHS, LOCAL, METADATA_KEY, BundleError, Manifest, load_manifest,
                                  read_metadata_props)
 from fhtp.runtime.engine import Engine, EngineOptions
-from fhtp.runtime.graphs import OrtGraph
+from fhtp.runtime.graph_runners import OrtGraph
 from fhtp.runtime.sessions import SessionSettings
 from runtime_support import DEMO_BUNDLE, demo_bundle_copy, write_clip
 

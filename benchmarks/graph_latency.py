@@ -1,5 +1,5 @@
 """Per-graph latency: each graph of a bundle, each engine and precision, each thread count,
-through the runtime's own graph runners (`fhtp.runtime.graphs.open_graph`: the engine's
+through the runtime's own graph runners (`fhtp.runtime.graph_runners.open_graph`: the engine's
 session settings, outputs into preallocated buffers), on contract-shaped random inputs.
 
 The encoder is timed at batch 1 and at the engine's micro-batch; the local and global
@@ -15,7 +15,7 @@ import numpy as np
 
 from fhtp.runtime.bundle import Manifest
 from fhtp.runtime.graph_spec import GRAPHS_BY_NAME, GraphSpec
-from fhtp.runtime.graphs import GraphRunner, open_graph
+from fhtp.runtime.graph_runners import GraphRunner, open_graph
 from fhtp.runtime.sessions import SessionSettings
 
 from .timing import Latency, TimingPlan, time_calls, time_interleaved

@@ -1,7 +1,7 @@
 """The work in each graph, for the report's shares of the machine limit: FLOPs per call
 (2 per multiply-accumulate; the same count is the INT8 graph's OPs) and parameters.
 
-The exporter counts them once, into the manifest's `cost` section (export/cost.py:
+The exporter counts them once, into the manifest's `cost` section (export/flop_count.py:
 `{graph: {"flops", "macs", "params", "per"}}`, per unit of the batch axis); that is what
 is read here. Only a bundle without the section (an older export) is counted again, with
 the exporter's own counter on a model of the bundle's config (the count depends on shapes,
@@ -37,7 +37,7 @@ def bench_costs(manifest, model=None) -> dict:
     if found is not None:
         source = "manifest (counted at export)"
     elif model is not None:
-        from fhtp.export.cost import count_costs
+        from fhtp.export.flop_count import count_costs
 
         found = costs_from_manifest(count_costs(model))
         source = "counted by fhtp-bench with the exporter's counter (the manifest has no cost section)"

@@ -1,6 +1,6 @@
 """What each graph costs: FLOPs, MACs and parameters, counted at export time into the
 manifest's `cost` section, `{graph: {"flops", "macs", "params", "per"}}` (the one place
-fhtp counts them; fhtp-bench reads them back, benchmarks/cost.py).
+fhtp counts them; fhtp-bench reads them back, benchmarks/graph_flops.py).
 
 FLOPs are torch's FlopCounterMode count (2 per multiply-accumulate of every matmul and
 convolution; element-wise work is not counted), per unit of the graph's batch axis
@@ -15,7 +15,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from fhtp.models.network import FHTP
 from fhtp.runtime.graph_spec import GRAPHS
 
-from .graphs import WRAPPERS, trace_inputs
+from .graph_export import WRAPPERS, trace_inputs
 
 
 def graph_parameters(model: FHTP) -> dict[str, int]:

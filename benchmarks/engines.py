@@ -150,13 +150,17 @@ def _whole_window(manifest, threads: int) -> dict:
     from .timing import time_calls
 
     model = reference_model(manifest.config)
+    before = torch.get_num_threads()
     torch.set_num_threads(threads)
     K, W, H = manifest.stream.clip_length, manifest.input.width, manifest.input.height
     clip = torch.randint(0, 256, (1, K, H, W, 3), dtype=torch.uint8)
     valid = torch.ones(1, K, dtype=torch.bool)
     intrinsics = torch.eye(3).unsqueeze(0)
-    with torch.no_grad():
-        lat = time_calls(lambda: model(clip, valid, intrinsics), TimingPlan(1, 3, 3, 0.0))
+    try:
+        with torch.no_grad():
+            lat = time_calls(lambda: model(clip, valid, intrinsics), TimingPlan(1, 3, 3, 0.0))
+    finally:
+        torch.set_num_threads(before)  # the caller's setting, not this measurement's
     return {"median_ms": round(lat.median_ms, 1), "min_ms": round(lat.min_ms, 1), "n": lat.n}
 
 

@@ -66,6 +66,7 @@ class OutputPlan:
     video_write: Path | None = None
     replaces_out: bool = False
     replaces_video: bool = False
+    staged_dir: Path | None = None  # the hidden sibling this run wrote into, once `finish` moved it
 
     @property
     def results(self) -> Path:
@@ -166,7 +167,7 @@ class OutputPlan:
                 raise OutputError(f"{self.out_dir}: cannot replace it with {self.write_dir}, where this run's results "
                                   f"are ({e.strerror or e})") from None
             shutil.rmtree(old, ignore_errors=True)
-            self.write_dir = self.out_dir
+            self.staged_dir, self.write_dir = self.write_dir, self.out_dir
             if self.video_write is not None and _inside(self.video, self.out_dir):
                 self.video_write = self.video
 
@@ -174,10 +175,10 @@ class OutputPlan:
         """Where a file this run wrote ends up after `finish`."""
         if path is None or self.write_dir is None or not self.replaces_out:
             return path
-        try:
-            return self.out_dir / Path(path).relative_to(self.write_dir)
-        except ValueError:
-            return path
+        for staged in (self.staged_dir, self.write_dir):
+            if staged is not None and _inside(Path(path), staged):
+                return self.out_dir / Path(path).relative_to(staged)
+        return path
 
 
 def _earlier_run_files(out_dir: Path) -> set[str]:

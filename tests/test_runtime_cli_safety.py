@@ -111,6 +111,7 @@ def test_an_earlier_run_is_kept_unless_overwrite_and_then_replaced_whole(clip, t
     assert summary["frames"]["read"] == 10 and summary["outputs"]["results"] == str(out / "results.jsonl")
     assert summary["outputs"]["lines"] == len(read_jsonl(out / "results.jsonl"))
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no hidden leftovers
+    assert f"wrote {out / 'results.jsonl'}, {out / 'summary.json'}" in r.stderr  # where they are now
 
 
 def test_overwrite_never_replaces_a_folder_of_other_files(clip, tmp_path):

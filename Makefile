@@ -33,13 +33,14 @@ demo:
 
 # `make demo-model`: rebuild the shipped demo model and sample clip exactly, then the figures
 # in docs/ (learning curves, a contact sheet of the demo clip with predictions drawn).
-# Generation ~6 min, training ~55 min on 2 quiet cores (the tiny preset's 20 epochs: 7 on
-# single frames, 13 on clips; channels-last and one thread as the shipped model was made),
+# The benchmark's 6 subjects (test 5-6, validation 4) plus 6 extra training subjects.
+# Generation ~10 min, training ~70 min on 2 quiet cores (the tiny preset's 8 epochs: 2 on
+# single frames, 6 on clips; channels-last and one thread as the shipped model was made),
 # export ~2 min.
 DEMO_DATA ?= runs/demo-data
 DEMO_RUN ?= runs/demo-model
 demo-model: venv
-	$(VENV)/bin/fhtp-synth --format fpha --out $(DEMO_DATA) --subjects 6 --test-subjects 2 \
+	$(VENV)/bin/fhtp-synth --format fpha --out $(DEMO_DATA) --subjects 6 --test-subjects 2 --extra-train-subjects 6 \
 		--sequences-per-action 5 --frame-size 480x270 --seed 0 --workers 2 --overwrite
 	rm -rf $(DEMO_RUN)
 	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(DEMO_DATA) --cache-dir $(DEMO_DATA)-cache \

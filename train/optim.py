@@ -94,7 +94,9 @@ class TrainConfig:
 # single-frame stage (batches of 64 independent frames: BatchNorm and the pose head see
 # many hands per step instead of 4 clips' worth), then clips; a larger learning rate (3e-5
 # barely moves a random-init network in the time it has) with a short warm-up and one
-# cosine decay over both stages, an EMA of the weights, batch 4 clips, one loader worker.
+# cosine decay over both stages, an EMA of the weights, the training-only heatmap head
+# (fhtp.train.heatmap), batch 4 clips, one loader worker. 8 epochs (2 + 6) fill about 66
+# minutes on the default tree with its 9 training subjects (the README's results).
 # float32 NCHW: for MobileNetV3-small the whole training step measured 270 (NCHW) vs 276
 # (channels-last) vs 188 (bf16) train frames/s at 2 threads and 175 / 133 / 107 at one
 # (python -m fhtp.benchmarks.train_throughput): its depthwise convolutions gain nothing from
@@ -103,8 +105,8 @@ class TrainConfig:
 TRAIN_PRESETS: dict[str, dict] = {
     "paper-fpha": {"channels_last": True, "amp": True},
     "paper-h2o": {"channels_last": True, "amp": True},
-    "tiny": {"epochs": 20, "frame_epochs": 7, "batch_size": 4, "workers": 1, "lr": 1e-3, "schedule": "cosine",
-             "warmup_epochs": 0.5, "ema_decay": 0.998},
+    "tiny": {"epochs": 8, "frame_epochs": 2, "batch_size": 4, "workers": 1, "lr": 1e-3, "schedule": "cosine",
+             "warmup_epochs": 0.25, "ema_decay": 0.998, "heatmap_weight": 0.1},
 }
 
 

@@ -15,8 +15,8 @@ import numpy as np
 
 @dataclass(frozen=True)
 class AugmentConfig:
-    scale: tuple[float, float] = (0.88, 1.15)  # zoom factor range (>1 zooms in)
-    shift: float = 0.06  # max centre shift, fraction of the width / height
+    scale: tuple[float, float] = (0.85, 1.2)  # zoom factor range (>1 zooms in)
+    shift: float = 0.12  # max centre shift, fraction of the width / height
     brightness: float = 0.25  # multiplicative, +-
     contrast: float = 0.25
     saturation: float = 0.3

@@ -35,9 +35,12 @@ def plot_learning_curves(run_dir: str | Path, out_png: str | Path, title: str | 
     epochs = [line["epoch"] for line in lines]
     fig, axes = plt.subplots(1, 4, figsize=(18, 4.2))
     ax = axes[0]
-    for key in ("total", "action", "pose2d", "depth", "object", "hand_type"):
+    keys = ["total", "action", "pose2d", "depth", "object", "hand_type"]
+    if any("heatmap" in line["train"] for line in lines):  # runs with the training-only heatmap head
+        keys.append("heatmap")
+    for key in keys:
         # A term a stage does not train (the action in single-frame epochs) is 0: not drawn on a log axis.
-        values = [line["train"][key] or float("nan") for line in lines]
+        values = [line["train"].get(key) or float("nan") for line in lines]
         ax.plot(epochs, values, label=key, lw=2 if key == "total" else 1)
     ax.set_yscale("log")
     ax.set_title("train loss")

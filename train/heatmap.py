@@ -16,7 +16,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from fhtp.models.config import ConfigError
 from fhtp.models.network import FHTP
+
+from .losses import supervised_joints
 
 STRIDE = 16
 UPSAMPLE = 2
@@ -32,7 +35,8 @@ class JointHeatmapHead(nn.Module):
         backbone = model.encoder.backbone
         taps = [info for info in getattr(backbone, "feature_info", []) if info["reduction"] == STRIDE]
         if not taps:
-            raise ValueError(f"backbone {model.cfg.backbone} has no stage at stride {STRIDE} for the heatmap head")
+            raise ConfigError(f"training setting heatmap_weight: backbone {model.cfg.backbone} has no stage at "
+                              f"stride {STRIDE} for the heatmap head; set heatmap_weight=0")
         self.tap = taps[-1]["module"]
         self.num_joints = model.cfg.num_joints
         self.net = nn.Sequential(nn.Conv2d(taps[-1]["num_chs"], WIDTH, 3, padding=1), nn.BatchNorm2d(WIDTH),
@@ -79,9 +83,7 @@ class JointHeatmapHead(nn.Module):
         target = gy[..., :, None] * gx[..., None, :]  # (N, J, h, w)
         target = target / target.flatten(2).sum(-1).clamp(min=1e-12)[..., None, None]
 
-        hands = batch["joints_valid"].shape[-1]
-        mask = (batch["joints_valid"] & batch["valid"][..., None]).repeat_interleave(J // hands, dim=-1)
-        mask = mask.reshape(B * K, J)
+        mask = supervised_joints(batch, J).reshape(B * K, J)
         inside = (joints[..., 0] >= 0) & (joints[..., 0] < W) & (joints[..., 1] >= 0) & (joints[..., 1] < H)
         mask = (mask & inside).float()
         log_p = F.log_softmax(logits.flatten(2), dim=-1)  # (N, J, h*w)

@@ -23,15 +23,13 @@ def fhtp_loss(outputs: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], 
     """
     valid = batch["valid"]  # (B, K) bool
     B, K = valid.shape
-    J1 = cfg.num_joints // cfg.num_hands
     losses: dict[str, torch.Tensor] = {}
 
     losses["action"] = _masked_cross_entropy(outputs["action_logits"], batch["action"])
 
     # Pose: per hand, only real frames where that hand is annotated.
     target = raw_from_2d_depth(batch["joints2d"], batch["joints3d"][..., 2], batch["intrinsics"][:, None], cfg)
-    hand_mask = (batch["joints_valid"] & valid[:, :, None]).float()  # (B, K, hands)
-    joint_mask = hand_mask.repeat_interleave(J1, dim=2)  # (B, K, J)
+    joint_mask = supervised_joints(batch, cfg.num_joints).float()  # (B, K, J)
     err = (outputs["pose_raw"] - target).abs()  # (B, K, J, 3)
     denom = joint_mask.sum().clamp(min=1.0)
     losses["pose2d"] = (err[..., :2].sum(-1) * joint_mask).sum() / denom / 2.0
@@ -52,6 +50,12 @@ def fhtp_loss(outputs: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], 
                        + cfg.lambda_object * losses["object"]
                        + cfg.lambda_hand_type * losses["hand_type"])
     return losses
+
+
+def supervised_joints(batch: dict[str, torch.Tensor], num_joints: int) -> torch.Tensor:
+    """(B, K, J) bool: the joints that carry a pose loss, those of annotated hands on real frames."""
+    hands = batch["joints_valid"].shape[-1]
+    return (batch["joints_valid"] & batch["valid"][..., None]).repeat_interleave(num_joints // hands, dim=-1)
 
 
 def _masked_cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -57,8 +57,12 @@ def measure(bundle: Path, threads: int, rounds: int, clip_seconds: float, log=pr
     runs = []
     with tempfile.TemporaryDirectory(prefix="fhtp-engines-") as tmp:
         clip = render_clip(Path(tmp) / "clip.mp4", 2 * W, 2 * H, 30.0, clip_seconds)
+
+        def cache_for(engine: str, precision: str) -> Path | None:  # OpenVINO's compile cache, one per precision
+            return Path(tmp) / f"cache-{precision}" if engine == "openvino" else None
+
         for engine, precision in plan:
-            cache = Path(tmp) / f"cache-{precision}" if engine == "openvino" else None
+            cache = cache_for(engine, precision)
             starts = ("empty", "warm") if engine == "openvino" else ("",)
             for start in starts:  # OpenVINO: the first start compiles, the second loads the cache
                 r = run_engine(bundle, clip, precision=precision, threads=threads, engine=engine, cache_dir=cache,
@@ -69,7 +73,7 @@ def measure(bundle: Path, threads: int, rounds: int, clip_seconds: float, log=pr
         # The decoder's threads: the engine's default (one) against FFmpeg's own choice (one per
         # core, which takes cores from inference), on the fastest precision of each engine.
         for engine, precision in [("ort", "int8" if has_int8 else "fp32"), ("openvino", "int8" if has_int8 else "bf16")]:
-            cache = Path(tmp) / f"cache-{precision}" if engine == "openvino" else None
+            cache = cache_for(engine, precision)
             r = run_engine(bundle, clip, precision=precision, threads=threads, engine=engine, cache_dir=cache,
                            allow_low_agreement=True, decode_threads=0)
             runs.append(_run_record(r, "file", timings, k, threads))
@@ -78,7 +82,7 @@ def measure(bundle: Path, threads: int, rounds: int, clip_seconds: float, log=pr
             if precision == "int8" and not has_int8:
                 continue
             r = run_engine(bundle, clip, precision=precision, threads=threads, engine=engine, live=True, fps=30.0,
-                           cache_dir=Path(tmp) / f"cache-{precision}" if engine == "openvino" else None,
+                           cache_dir=cache_for(engine, precision),
                            allow_low_agreement=True)
             runs.append(_run_record(r, "live", timings, k, threads))
             log(f"  {engine} {precision} live 30 fps: CPU {r.cpu_percent / r.cores:.0f} % of the machine, "

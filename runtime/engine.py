@@ -396,6 +396,6 @@ class Run:
                              "micro_batch": self.engine.options.micro_batch,
                              # asked, and what the video decoder reports it runs (None: not a video decoder)
                              "decode_threads": self.engine.options.decode_threads,
-                             "decoder_threads": getattr(self.source, "decoder_threads", None),
+                             "decoder_threads": self.source.decoder_threads,
                              "pose_mode": self.engine.options.pose_mode, "precision": self.engine.options.precision,
                              "precision_used": self.engine.precision_used, **self.engine.settings.to_dict()}}

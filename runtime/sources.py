@@ -70,6 +70,7 @@ class Source:
     converted pixel formats and counts frames."""
 
     info: SourceInfo
+    decoder_threads: int | None = None  # the threads a video decoder reports it runs (None: no video decoder)
 
     def __init__(self, warn: Callable[[str], None] | None = None):
         self._warn = warn
@@ -140,7 +141,7 @@ class CaptureSource(Source):
             raise SourceError(f"{name}: its first frame cannot be decoded")
         self._pending_first = True
         self._buffer: np.ndarray | None = None
-        # The threads the decoder reports it runs (0 where the backend does not say).
+        # 0 where the backend does not say
         self.decoder_threads = max(0, int(self._cap.get(cv2.CAP_PROP_N_THREADS)))
         fps = self._cap.get(cv2.CAP_PROP_FPS)
         count = int(self._cap.get(cv2.CAP_PROP_FRAME_COUNT)) if kind == "video" else 0

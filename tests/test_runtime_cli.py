@@ -86,10 +86,11 @@ def test_int8_runs_the_int8_graphs(tmp_path_factory, clip, tmp_path):
 
 def test_decode_threads_reach_the_decoder_and_the_summary(bundle, tmp_path):
     mp4 = write_clip(tmp_path / "clip.mp4", frames=9, width=160, height=90)
-    r = fhtp_run(mp4, "--model", bundle, "--out", tmp_path / "out", "--decode-threads", "2")
+    # 3: neither the engine's default (1) nor FFmpeg's own choice on a 2-core machine
+    r = fhtp_run(mp4, "--model", bundle, "--out", tmp_path / "out", "--decode-threads", "3")
     assert r.exit_code == 0, r.output
     settings = json.loads((tmp_path / "out" / "summary.json").read_text())["settings"]
-    assert settings["decode_threads"] == 2 and settings["decoder_threads"] == 2
+    assert settings["decode_threads"] == 3 and settings["decoder_threads"] == 3
 
 
 def test_int8_request_on_an_fp32_bundle_is_refused(bundle, clip, tmp_path):

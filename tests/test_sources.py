@@ -68,7 +68,7 @@ def test_decode_time_of_a_sampled_frame_includes_grabbing_the_skipped_ones():
     assert reader.decode_stats.count == 4 and reader.decode_stats.summary()["p50_ms"] >= 11.0
 
 
-@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("threads", [1, 3])  # neither is FFmpeg's own choice on a 2-core machine
 def test_a_video_files_decoder_runs_the_threads_asked(tmp_path, threads):
     src = open_source(write_clip(tmp_path / "a.mp4", frames=4), decode_threads=threads)
     assert src.decoder_threads == threads

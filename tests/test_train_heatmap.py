@@ -31,7 +31,7 @@ def run(run_dir, epochs, resume=False, **train):
     return model
 
 
-def test_the_heatmap_loss_is_zero_free_and_falls_with_training():
+def test_the_heatmap_loss_is_positive_and_falls_with_training():
     cfg = small_config()
     torch.manual_seed(0)
     model = FHTP(cfg)

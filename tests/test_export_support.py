@@ -22,26 +22,14 @@ class ExportedModel:
     log: list[str]
 
 
-def random_batch(cfg, batch: int, seed: int) -> dict[str, torch.Tensor]:
-    """A labelled clip batch of random frames and random (in-range) targets, the clip-batch contract's keys."""
-    g = torch.Generator().manual_seed(seed)
-    B, K, J, hands = batch, cfg.clip_length, cfg.num_joints, cfg.num_hands
-    fx = float(cfg.input_width)
-    intrinsics = torch.tensor([[fx, 0, cfg.input_width / 2], [0, fx, cfg.input_height / 2], [0, 0, 1.0]]).repeat(B, 1, 1)
-    joints2d = torch.rand(B, K, J, 2, generator=g) * torch.tensor([cfg.input_width, cfg.input_height])
-    depth = 0.3 + 0.3 * torch.rand(B, K, J, generator=g)
-    joints3d = torch.stack([(joints2d[..., 0] - cfg.input_width / 2) * depth / fx,
-                            (joints2d[..., 1] - cfg.input_height / 2) * depth / fx, depth], dim=-1)
-    valid = torch.ones(B, K, dtype=torch.bool)
-    valid[-1, K - cfg.segment_length // 2:] = False
-    return {
-        "frames": torch.randint(0, 256, (B, K, cfg.input_height, cfg.input_width, 3), generator=g, dtype=torch.uint8),
-        "valid": valid, "intrinsics": intrinsics, "joints2d": joints2d, "joints3d": joints3d,
-        "joints_valid": torch.ones(B, K, hands, dtype=torch.bool),
-        "object": torch.randint(0, cfg.num_objects, (B, K), generator=g),
-        "hand_type": torch.randint(0, cfg.num_hand_types, (B, K, hands), generator=g),
-        "action": torch.randint(0, cfg.num_actions, (B,), generator=g),
-    }
+def padded_random_batch(cfg, batch: int, seed: int) -> dict[str, torch.Tensor]:
+    """The benchmark's random clip batch (the clip-batch contract's keys, in-range targets) with
+    the last clip's final half-segment padded, so training steps see padding too."""
+    from fhtp.benchmarks.train_throughput import random_batch
+
+    out = random_batch(cfg, batch, seed)
+    out["valid"][-1, cfg.clip_length - cfg.segment_length // 2:] = False
+    return out
 
 
 def briefly_trained(cfg, steps: int = 4, seed: int = 0) -> FHTP:
@@ -54,7 +42,7 @@ def briefly_trained(cfg, steps: int = 4, seed: int = 0) -> FHTP:
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
     model.train()
     for step in range(steps):
-        batch = random_batch(cfg, 2, seed + step)
+        batch = padded_random_batch(cfg, 2, seed + step)
         out = model(batch["frames"], batch["valid"], batch["intrinsics"])
         loss = fhtp_loss(out, batch, cfg)["total"]
         optimizer.zero_grad()

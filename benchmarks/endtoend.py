@@ -105,6 +105,17 @@ class EngineRun:
         }
 
 
+def pipeline_bounds(encoder_ms: float, local_ms: float, global_ms: float, k: int, micro_batch: int = 1,
+                    decode_ms: float | None = None) -> dict[str, float]:
+    """The sampled-frame rates the pipeline cannot exceed, by what bounds it: inference (the
+    encoder per frame, the transformers once per k frames; per-graph medians, encoder_ms per
+    call of micro_batch frames) and decoding (decode_ms: the reader's time per sampled frame)."""
+    bounds = {"inference": 1e3 / (encoder_ms / micro_batch + (local_ms + global_ms) / k)}
+    if decode_ms:
+        bounds["decode"] = 1e3 / decode_ms
+    return bounds
+
+
 def stage_shares(latency_ms: dict, wall_s: float) -> dict[str, float]:
     """Fraction of the streaming wall time spent in each graph (inference thread), the
     remainder of that thread ("other": waiting for frames, result building), and the

@@ -26,7 +26,7 @@ from fhtp.runtime.bundle import BundleError, load_manifest
 from fhtp.runtime.errors import FhtpCommand, FhtpError
 from fhtp.runtime.sessions import OPENVINO_EXTRA, openvino_missing
 
-from .endtoend import render_clip, run_engine, stage_shares
+from .endtoend import pipeline_bounds, render_clip, run_engine, stage_shares
 from .graph_latency import bench_graphs
 from .machine import describe_machine, load_average
 from .peers import mediapipe_hands
@@ -134,9 +134,7 @@ def _run_record(r, kind: str, timings, k: int, threads: int) -> dict:
     med = {t.graph: t.latency.median_ms for t in timings if t.engine == r.engine and t.precision == r.precision}
     decode = (r.summary["latency_ms"].get("decode") or {}).get("p50_ms")
     if len(med) == 3:
-        bounds = {"inference": 1e3 / (med["encoder"] + (med["local"] + med["global"]) / k)}
-        if decode:
-            bounds["decode"] = 1e3 / decode
+        bounds = pipeline_bounds(med["encoder"], med["local"], med["global"], k, decode_ms=decode)
         name = min(bounds, key=bounds.get)
         d["bounds_fps"] = {n: round(v, 1) for n, v in bounds.items()}
         d["bound_by"], d["bound_share"] = name, round(r.sampled_fps / bounds[name], 3)

@@ -19,7 +19,7 @@ from fhtp.runtime.bundle import Manifest, graph_file
 
 from .bundle_source import BenchBundle, have_torch
 from .graph_flops import bench_costs
-from .endtoend import EngineRun, EngineRunError, render_clip, run_engine
+from .endtoend import EngineRun, EngineRunError, pipeline_bounds, render_clip, run_engine
 from .graph_latency import GraphTiming, bench_graphs
 from .machine import LoadMonitor, describe_machine, wait_for_quiet
 from .options import BenchError, BenchOptions, Plans
@@ -373,10 +373,8 @@ def _run_entry(r: EngineRun, timings: list[GraphTiming], threads: int, k: int = 
     glo = _timing(timings, "global", r.precision, threads, 1, r.engine)
     decode = (r.summary.get("latency_ms", {}).get("decode") or {}).get("p50_ms")
     if enc is not None and loc is not None and glo is not None and k:
-        per_frame = enc.latency.median_ms / r.micro_batch + (loc.latency.median_ms + glo.latency.median_ms) / k
-        bounds = {"inference": 1e3 / per_frame}
-        if decode:
-            bounds["decode"] = 1e3 / decode
+        bounds = pipeline_bounds(enc.latency.median_ms, loc.latency.median_ms, glo.latency.median_ms, k,
+                                 r.micro_batch, decode)
         name = min(bounds, key=bounds.get)
         d["pipeline_bound"] = {"fps": round(bounds[name], 2), "bound_by": name,
                                **{f"{n}_fps": round(v, 2) for n, v in bounds.items()}}

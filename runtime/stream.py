@@ -49,7 +49,8 @@ class FrameMeta(NamedTuple):
 class StageStats:
     """Per-stage latency (ms) of one stream. encoder/local/global: one graph call;
     frame_to_pose: frame-in -> its FrameResult; frame_to_action: newest frame-in ->
-    ActionResult; decode: grab + decode + preprocess of a sampled frame (reader thread)."""
+    ActionResult; decode: grab + decode + preprocess of a sampled frame and the grabs of the
+    frames skipped before it (reader thread)."""
 
     encoder: LatencyStats = field(default_factory=LatencyStats)
     local: LatencyStats = field(default_factory=LatencyStats)

@@ -342,3 +342,12 @@ def test_the_engines_table_names_each_file_runs_decoder_threads_and_bound():
     rows = [line for line in table.splitlines() if line.startswith("| ort |")]
     assert rows == ["| ort | int8 | - | 1 | 45.0 | 50.0 | 300.0 | 90 % (inference) |",
                     "| ort | int8 | - | 2 (FFmpeg default) | 45.0 | 50.0 | 300.0 | 90 % (inference) |"]
+
+
+def test_pipeline_bounds_are_inference_per_sampled_frame_and_decoding():
+    from fhtp.benchmarks.endtoend import pipeline_bounds
+
+    # the encoder per frame (a call of 2 frames: 20 ms) and the transformers once per k = 16 frames
+    assert pipeline_bounds(20.0, 8.0, 8.0, 16, micro_batch=2, decode_ms=5.0) == pytest.approx(
+        {"inference": 1e3 / 11.0, "decode": 200.0})
+    assert pipeline_bounds(10.0, 8.0, 8.0, 16) == pytest.approx({"inference": 1e3 / 11.0})

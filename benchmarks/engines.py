@@ -97,29 +97,11 @@ def measure(bundle: Path, threads: int, rounds: int, clip_seconds: float, log=pr
 
 
 def _limits(threads: int, log) -> list[dict]:
-    """The machine's limit per precision at `threads`: large conv and matmul kernels through
-    ORT (FP32, INT8) and OpenVINO (bf16, INT8), fastest call (see fhtp.benchmarks.peak)."""
-    import numpy as np
-    import onnxruntime as ort
+    """The machine's limit per precision at `threads`: fhtp-bench's large conv and matmul
+    kernels through ORT (FP32, INT8) and OpenVINO (bf16, INT8), fastest call."""
+    from .peak import run_kernels
 
-    from fhtp.runtime.sessions import SessionSettings, ort_session
-
-    from .peak import ORT_PATHS, KernelResult, _openvino_kernels, _ort_kernels, _time_openvino
-    from .timing import time_calls
-
-    plan = TimingPlan(2, 5, 30, 1.0)
-    rng = np.random.default_rng(0)
-    out = []
-    for name, precision, shape, ops, model, feed in _ort_kernels(2048, 256, 56, rng):
-        session = ort_session(model, SessionSettings(intra_op_threads=threads))
-        lat = time_calls(lambda s=session, f=feed: s.run(None, f), plan)
-        out.append(KernelResult(name, precision, threads, shape, ops, ops / lat.min_ms / 1e6, ops / lat.median_ms / 1e6,
-                                f"onnxruntime {ort.__version__}", ORT_PATHS[name]).to_dict())
-    for name, precision, shape, ops, model, feed, ov_precision in _openvino_kernels(2048, 256, 56, rng):
-        out.append(_time_openvino(name, precision, shape, ops, model, feed, ov_precision, threads, plan).to_dict())
-    for k in out:
-        log(f"  limit {k['kernel']:<22} {k['peak_gops']:8.0f} G(FL)OP/s  {k['path']}")
-    return out
+    return [k.to_dict() for k in run_kernels([threads], quick=False, log=log, openvino=True, with_torch=False).results]
 
 
 def _run_record(r, kind: str, timings, k: int, threads: int) -> dict:

@@ -241,8 +241,9 @@ class PeakRun:
 
 
 def run_kernels(threads_list: list[int], quick: bool, log: Callable[[str], None] = print,
-                openvino: bool = False) -> PeakRun:
-    """Every kernel at every thread count (see the module doc); openvino: OpenVINO's too."""
+                openvino: bool = False, with_torch: bool = True) -> PeakRun:
+    """Every kernel at every thread count (see the module doc); openvino: OpenVINO's too;
+    with_torch=False leaves torch's out (a comparison of the runtime's engines)."""
     rng = np.random.default_rng(0)
     size = 768 if quick else 2048
     conv_channels, conv_hw = (128, 28) if quick else (256, 56)
@@ -255,14 +256,16 @@ def run_kernels(threads_list: list[int], quick: bool, log: Callable[[str], None]
     except ImportError:
         ort_kernels = []
         skipped.append("ORT kernels: the onnx package is needed to build their graphs")
-    try:
-        import torch
+    torch, torch_kernels, impls = None, [], {}
+    if with_torch:
+        try:
+            import torch
 
-        torch_kernels = _torch_kernels(size, rng)
-        impls = onednn_implementations()
-    except ImportError:
-        torch, torch_kernels, impls = None, [], {}
-        skipped.append("torch kernels: torch is not installed")
+            torch_kernels = _torch_kernels(size, rng)
+            impls = onednn_implementations()
+        except ImportError:
+            torch = None
+            skipped.append("torch kernels: torch is not installed")
 
     ov_kernels = []
     if openvino:

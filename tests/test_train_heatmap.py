@@ -72,6 +72,7 @@ def test_a_run_with_the_head_resumes_bit_exactly(tmp_path):
 
 def test_the_head_is_in_no_checkpoint_and_no_exported_graph(tmp_path):
     model = run(tmp_path / "head", epochs=1)
+    assert not any(m._forward_hooks for m in model.modules())  # fit took its capture hook off again
     run(tmp_path / "plain", epochs=1, heatmap_weight=0.0)
     plain = FHTP(model.cfg).state_dict().keys()
     for name in ("best.safetensors", "last.safetensors"):

@@ -344,6 +344,8 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
         history.append(line)
         say(_epoch_text(line, train_cfg.epochs, improved))
         D.barrier(ctx)
+    if heatmap is not None:
+        heatmap.detach()  # the model leaves fit without the training-only hook
     return FitResult(run_dir=run_dir, epochs=max(start_epoch, train_cfg.epochs), best=best, elapsed_s=elapsed,
                      history=history)
 

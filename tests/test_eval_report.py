@@ -66,6 +66,35 @@ def test_per_action_breakdown_splits_by_ground_truth_action():
     assert "| pour | 1 |" in report_markdown(report)
 
 
+def test_2d_error_is_split_by_where_the_true_joint_lies():
+    """One hand, input 100x50 (reported at 480 wide: x4.8): in frame 0 every joint is inside and
+    1 px off; in frame 1 the hand has left the view (x = -20) and the guess is 10 px off."""
+    gt2d = np.full((2, 21, 2), 25.0)
+    gt2d[1, :, 0] = -20.0
+    pred2d = gt2d.copy()
+    pred2d[0, :, 0] += 1.0
+    pred2d[1, 5, 1] += 10.0  # out of frame, only joint 5 wrong
+    gt3d = np.zeros((2, 21, 3)) + np.array([0.0, 0.0, 0.4])
+    preds = Predictions(
+        num_hands=1, typed_hands=1, window_video=["a"], window_action=np.array([0]),
+        window_logits=np.array([[1.0, 0.0]]), frame_video=["a", "a"], frame_index=np.array([0, 1]),
+        joints3d_pred_m=gt3d, joints3d_gt_m=gt3d, joints_valid=np.ones((2, 1), dtype=bool),
+        object_pred=np.array([0, 0]), object_gt=np.array([0, 0]), hand_type_pred=None,
+        hand_type_gt=np.full((2, 1), -1), joints2d_pred_px=pred2d, joints2d_gt_px=gt2d,
+        input_width=100, input_height=50)
+    report = compute_report(preds, LABELS)
+    b = report.joints2d["right"]
+    assert b.in_frame_share == pytest.approx(0.5)
+    assert b.in_frame_px == pytest.approx(4.8)
+    assert b.out_of_frame_px == pytest.approx(48.0 / 21)
+    assert b.per_joint_px[5] == pytest.approx((4.8 + 48.0) / 2)
+    assert b.per_joint_px[0] == pytest.approx(2.4)
+    assert report.mean_2d_err_px == pytest.approx((21 * 4.8 + 48.0) / 42)
+    md = report_markdown(report)
+    assert "| right | 50.00 | 4.80 | 2.29 |" in md
+    assert "| 5 index_mcp | 26.4 |" in md
+
+
 def test_write_report_makes_json_markdown_and_pngs(tmp_path):
     report = compute_report(two_hand_predictions(), LABELS)
     paths = write_report(report, tmp_path, LABELS)

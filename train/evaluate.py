@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from fhtp.models.checkpoint import Labels
-from fhtp.runtime.skeleton import JOINTS_PER_HAND, hand_names
+from fhtp.runtime.skeleton import JOINT_NAMES, JOINTS_PER_HAND, hand_names
 
 from . import metrics as M
 
@@ -44,11 +44,12 @@ class Predictions:
     object_gt: np.ndarray  # (F,)
     hand_type_pred: np.ndarray | None  # (F, Hn) or None without a hand-type head
     hand_type_gt: np.ndarray  # (F, Hn)
-    # 2D joints in model-input pixels, and the input width (the 2D error is reported at the
+    # 2D joints in model-input pixels, and the input size (the 2D error is reported at the
     # paper's 480-pixel-wide input: HTT's 480x270). Empty when not collected.
     joints2d_pred_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))  # (F, J, 2)
     joints2d_gt_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))  # (F, J, 2)
     input_width: int = REFERENCE_WIDTH_PX
+    input_height: int = REFERENCE_WIDTH_PX * 9 // 16
 
 
 @torch.no_grad()
@@ -109,7 +110,7 @@ def predict(model: torch.nn.Module, loader, device: torch.device | str = "cpu", 
         hand_type_pred=stack("tpred", (Hn,), np.int64) if cfg.has_hand_type_head else None,
         hand_type_gt=stack("tgt", (Hn,), np.int64),
         joints2d_pred_px=stack("pred2d", (J, 2), np.float64), joints2d_gt_px=stack("gt2d", (J, 2), np.float64),
-        input_width=cfg.input_width,
+        input_width=cfg.input_width, input_height=cfg.input_height,
     )
 
 
@@ -134,6 +135,7 @@ class EvalReport:
     hand_type: dict[str, M.Accuracy]  # per typed hand (right / left)
     pose: dict[str, M.HandPoseMetrics]  # per hand
     joints2d_err_px: dict[str, float | None]  # per hand: mean 2D joint error, px of a 480-wide frame (REFERENCE_WIDTH_PX)
+    joints2d: dict[str, "Joint2DBreakdown"]  # per hand: where that 2D error comes from
     action_confusion: np.ndarray = field(repr=False)  # (A, A) per video, rows = ground truth
     per_action: dict[str, dict] | None = None
 
@@ -196,6 +198,7 @@ class EvalReport:
             "hand_type": {h: a.to_dict() for h, a in self.hand_type.items()},
             "pose": {h: m.to_dict() for h, m in self.pose.items()},
             "joints2d_err_px": self.joints2d_err_px,
+            "joints2d_breakdown": {h: b.to_dict() for h, b in self.joints2d.items()},
             "per_action": self.per_action,
         }
 
@@ -224,12 +227,13 @@ def _report(preds: Predictions, num_actions: int) -> EvalReport:
     names = hand_names(preds.num_hands)
     va = M.video_actions(preds.window_logits, preds.window_video, preds.window_action)
     window_pred = preds.window_logits.argmax(axis=1) if len(preds.window_logits) else np.zeros(0, np.int64)
-    pose, err2d = {}, {}
+    pose, err2d, breakdown = {}, {}, {}
     for h, name in enumerate(names):
         sl = slice(h * JOINTS_PER_HAND, (h + 1) * JOINTS_PER_HAND)
         keep = preds.joints_valid[:, h]
         pose[name] = M.hand_pose_metrics(preds.joints3d_pred_m[keep, sl], preds.joints3d_gt_m[keep, sl], preds.num_hands)
         err2d[name] = _mean_2d_error_px(preds, keep, sl)
+        breakdown[name] = joint2d_breakdown(preds, keep, sl)
     hand_type = {}
     if preds.hand_type_pred is not None:
         for i, name in enumerate(names[-preds.typed_hands:]):
@@ -239,17 +243,53 @@ def _report(preds: Predictions, num_actions: int) -> EvalReport:
         frames=len(preds.frame_video),
         action_video=va.accuracy(), action_window=M.frame_accuracy(window_pred, preds.window_action),
         object=M.frame_accuracy(preds.object_pred, preds.object_gt), hand_type=hand_type, pose=pose,
-        joints2d_err_px=err2d, action_confusion=M.confusion_matrix(va.pred, va.target, num_actions),
+        joints2d_err_px=err2d, joints2d=breakdown, action_confusion=M.confusion_matrix(va.pred, va.target, num_actions),
     )
 
 
-def _mean_2d_error_px(preds: Predictions, keep: np.ndarray, joints: slice) -> float | None:
-    """Mean Euclidean 2D joint error of one hand over its annotated frames, in pixels of a
-    REFERENCE_WIDTH_PX-wide frame; None without 2D predictions or annotated frames."""
+def _joint_errors_px(preds: Predictions, keep: np.ndarray, joints: slice) -> np.ndarray | None:
+    """(frames, joints) Euclidean 2D errors of one hand over its annotated frames, in pixels
+    of a REFERENCE_WIDTH_PX-wide frame; None without 2D predictions or annotated frames."""
     if len(preds.joints2d_pred_px) != len(preds.joints_valid) or not keep.any():
         return None
     d = np.linalg.norm(preds.joints2d_pred_px[keep, joints] - preds.joints2d_gt_px[keep, joints], axis=-1)
-    return float(d.mean() * REFERENCE_WIDTH_PX / preds.input_width)
+    return d * (REFERENCE_WIDTH_PX / preds.input_width)
+
+
+def _mean_2d_error_px(preds: Predictions, keep: np.ndarray, joints: slice) -> float | None:
+    d = _joint_errors_px(preds, keep, joints)
+    return None if d is None else float(d.mean())
+
+
+@dataclass
+class Joint2DBreakdown:
+    """Where one hand's mean 2D error comes from: joints whose true position lies inside the
+    model's input frame against those outside it (an annotated hand can leave the view, and
+    its joints then have to be guessed), and the mean error of each of the 21 joints."""
+
+    in_frame_share: float | None  # fraction of the annotated joints inside the frame
+    in_frame_px: float | None  # mean 2D error of those joints
+    out_of_frame_px: float | None  # and of the others
+    per_joint_px: list[float] | None  # (21,) in the skeleton's joint order
+
+    def to_dict(self) -> dict:
+        return {"in_frame_share": self.in_frame_share, "in_frame_px": self.in_frame_px,
+                "out_of_frame_px": self.out_of_frame_px, "per_joint_px": self.per_joint_px}
+
+
+def joint2d_breakdown(preds: Predictions, keep: np.ndarray, joints: slice) -> Joint2DBreakdown:
+    d = _joint_errors_px(preds, keep, joints)
+    if d is None:
+        return Joint2DBreakdown(None, None, None, None)
+    gt = preds.joints2d_gt_px[keep, joints]
+    inside = ((gt[..., 0] >= 0) & (gt[..., 0] < preds.input_width)
+              & (gt[..., 1] >= 0) & (gt[..., 1] < preds.input_height))
+
+    def mean(values: np.ndarray) -> float | None:
+        return float(values.mean()) if values.size else None
+
+    return Joint2DBreakdown(float(inside.mean()), mean(d[inside]), mean(d[~inside]),
+                            [float(v) for v in d.mean(axis=0)])
 
 
 def _subset(preds: Predictions, videos: set[str]) -> Predictions:
@@ -270,7 +310,7 @@ def _subset(preds: Predictions, videos: set[str]) -> Predictions:
         hand_type_gt=preds.hand_type_gt[f],
         joints2d_pred_px=preds.joints2d_pred_px[f] if len(preds.joints2d_pred_px) else preds.joints2d_pred_px,
         joints2d_gt_px=preds.joints2d_gt_px[f] if len(preds.joints2d_gt_px) else preds.joints2d_gt_px,
-        input_width=preds.input_width,
+        input_width=preds.input_width, input_height=preds.input_height,
     )
 
 
@@ -303,6 +343,7 @@ def report_markdown(report: EvalReport, title: str = "fhtp-eval") -> str:
     for hand, m in report.pose.items():
         lines.append(f"| {hand} | {m.camera.frames} | {_num(m.camera.epe_mean_mm)} | {_num(m.camera.auc, 3)} | "
                      f"{_num(m.root_aligned.epe_mean_mm)} | {_num(m.root_aligned.auc, 3)} |")
+    lines += _breakdown_markdown(report.joints2d)
     if report.per_action:
         lines += ["", "| action | videos | video acc (%) | window acc (%) | hand-type acc (%) | MEPE (mm) |",
                   "|---|---|---|---|---|---|"]
@@ -310,6 +351,22 @@ def report_markdown(report: EvalReport, title: str = "fhtp-eval") -> str:
             lines.append(f"| {name} | {row['videos']} | {_pct(row['action_video_acc'])} | {_pct(row['action_window_acc'])} | "
                          f"{_pct(row['hand_type_acc'])} | {_num(row['mepe_mm'])} |")
     return "\n".join(lines) + "\n"
+
+
+def _breakdown_markdown(joints2d: dict[str, Joint2DBreakdown]) -> list[str]:
+    """The 2D error split by where the true joint lies, and per joint (a column per hand)."""
+    hands = [h for h, b in joints2d.items() if b.per_joint_px is not None]
+    if not hands:
+        return []
+    lines = ["", f"2D joint error (px at {REFERENCE_WIDTH_PX} wide) by where the true joint lies:", "",
+             "| hand | joints in frame (%) | error in frame | error out of frame |", "|---|---|---|---|"]
+    for h in hands:
+        b = joints2d[h]
+        lines.append(f"| {h} | {_pct(b.in_frame_share)} | {_num(b.in_frame_px)} | {_num(b.out_of_frame_px)} |")
+    lines += ["", "| joint | " + " | ".join(hands) + " |", "|---|" + "---|" * len(hands)]
+    for j, name in enumerate(JOINT_NAMES):
+        lines.append(f"| {j} {name} | " + " | ".join(_num(joints2d[h].per_joint_px[j], 1) for h in hands) + " |")
+    return lines
 
 
 def write_report(report: EvalReport, out_dir: str | Path, labels: Labels, extra: dict | None = None) -> list[Path]:

@@ -6,7 +6,7 @@ VENV ?= .venv
 TORCH_PIN ?= torch==2.14.1 torchvision==0.29.1
 PIP := $(VENV)/bin/python -m pip
 
-.PHONY: test venv clean demo demo-model
+.PHONY: test venv clean demo demo-model h2o-model
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -51,6 +51,21 @@ demo-model: venv
 	$(VENV)/bin/python -m fhtp.train.curves $(DEMO_RUN) docs/learning_curves.png --title "tiny preset on the generated FPHA benchmark"
 	$(VENV)/bin/fhtp-run --out runs/demo-sheet --video runs/demo-sheet/demo.mp4 --overwrite
 	$(VENV)/bin/python -m fhtp.runtime.contact_sheet runs/demo-sheet/demo.mp4 docs/demo_contact_sheet.png --frames 12
+
+# `make h2o-model`: the two-hand model of the README's H2O results (not shipped as a bundle):
+# the H2O layout's 4 subjects (train 1-2, validation 3, test 4) plus 6 extra training subjects,
+# the tiny preset, its test evaluation (runs/h2o-model/eval-test) and an export to runs/h2o-bundle.
+H2O_DATA ?= runs/h2o-data
+H2O_RUN ?= runs/h2o-model
+h2o-model: venv
+	$(VENV)/bin/fhtp-synth --format h2o --out $(H2O_DATA) --extra-train-subjects 6 --frame-size 480x270 --seed 0 \
+		--workers 2 --overwrite
+	rm -rf $(H2O_RUN)
+	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(H2O_DATA) --cache-dir $(H2O_DATA)-cache \
+		--out $(H2O_RUN) --seed 0 --channels-last --threads 1 --no-progress
+	$(VENV)/bin/fhtp-eval $(H2O_RUN) --data synth --root $(H2O_DATA) --cache-dir $(H2O_DATA)-cache --split test \
+		--threads 1 --out $(H2O_RUN)/eval-test
+	$(VENV)/bin/fhtp-export $(H2O_RUN)/best.safetensors --out runs/h2o-bundle --int8 --force
 
 clean:
 	rm -rf $(VENV) $(DEMO_VENV) build *.egg-info .pytest_cache

@@ -34,9 +34,10 @@ demo:
 # `make demo-model`: rebuild the shipped demo model and sample clip exactly, then the figures
 # in docs/ (learning curves, a contact sheet of the demo clip with predictions drawn).
 # The benchmark's 6 subjects (test 5-6, validation 4) plus 6 extra training subjects.
-# Generation ~10 min, training ~70 min on 2 quiet cores (the tiny preset's 8 epochs: 2 on
-# single frames, 6 on clips; channels-last and one thread as the shipped model was made),
-# export ~2 min.
+# Generation ~10 min, training ~41 min on 2 quiet cores (the tiny preset's 8 epochs: 4 on
+# single frames, 4 on clips; channels-last and two threads as the shipped model was made; on
+# cores shared with other jobs pass THREADS=1, which is faster there), export ~1 min.
+THREADS ?= 2
 DEMO_DATA ?= runs/demo-data
 DEMO_RUN ?= runs/demo-model
 demo-model: venv
@@ -44,7 +45,7 @@ demo-model: venv
 		--sequences-per-action 5 --frame-size 480x270 --seed 0 --workers 2 --overwrite
 	rm -rf $(DEMO_RUN)
 	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(DEMO_DATA) --cache-dir $(DEMO_DATA)-cache \
-		--out $(DEMO_RUN) --seed 0 --channels-last --threads 1 --no-progress
+		--out $(DEMO_RUN) --seed 0 --channels-last --threads $(THREADS) --no-progress
 	$(VENV)/bin/fhtp-export $(DEMO_RUN)/best.safetensors --out runtime/demo/bundle --int8 --force
 	$(VENV)/bin/python -m fhtp.train.data.synth.video runtime/demo/sample.mp4 \
 		--actions open_juice_bottle,pour_juice_bottle,drink_soda_can --seed 1 --subject 1
@@ -54,7 +55,9 @@ demo-model: venv
 
 # `make h2o-model`: the two-hand model of the README's H2O results (not shipped as a bundle):
 # the H2O layout's 4 subjects (train 1-2, validation 3, test 4) plus 6 extra training subjects,
-# the tiny preset, its test evaluation (runs/h2o-model/eval-test) and an export to runs/h2o-bundle.
+# the tiny preset with the single-frame stage it was trained with (2 of 8 epochs, the preset's
+# before it became 4), its test evaluation (runs/h2o-model/eval-test) and an export to
+# runs/h2o-bundle.
 H2O_DATA ?= runs/h2o-data
 H2O_RUN ?= runs/h2o-model
 h2o-model: venv
@@ -62,7 +65,7 @@ h2o-model: venv
 		--workers 2 --overwrite
 	rm -rf $(H2O_RUN)
 	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(H2O_DATA) --cache-dir $(H2O_DATA)-cache \
-		--out $(H2O_RUN) --seed 0 --channels-last --threads 1 --no-progress
+		--out $(H2O_RUN) --seed 0 --frame-epochs 2 --channels-last --threads 1 --no-progress
 	$(VENV)/bin/fhtp-eval $(H2O_RUN) --data synth --root $(H2O_DATA) --cache-dir $(H2O_DATA)-cache --split test \
 		--threads 1 --out $(H2O_RUN)/eval-test
 	$(VENV)/bin/fhtp-export $(H2O_RUN)/best.safetensors --out runs/h2o-bundle --int8 --force

@@ -95,11 +95,14 @@ class TrainConfig:
 # many hands per step instead of 4 clips' worth), then clips; a larger learning rate (3e-5
 # barely moves a random-init network in the time it has) with a short warm-up and one
 # cosine decay over both stages, an EMA of the weights, the training-only heatmap head
-# (fhtp.train.heatmap), batch 4 clips, one loader worker. 8 epochs (2 + 6) fill about 68
-# minutes on the default tree with its 9 training subjects (the README's results). lr 2e-3,
-# not 1e-3: the model underfits (evaluated on its own training subjects it is barely better
-# than on validation), and the same run at 2e-3 ended better on every validation figure but
-# the 2D error (action 74.4 vs 68.9 %, hand type 74.3 vs 65.5 %, 2D 33.2 vs 33.5 px).
+# (fhtp.train.heatmap), batch 4 clips, one loader worker. 8 epochs (4 + 4) fill about 41
+# minutes on 2 quiet cores on the default tree with its 9 training subjects (the README's
+# results). lr 2e-3, not 1e-3: the model underfits, and the same run at 2e-3 ended better on
+# every validation figure but the 2D error. Half the epochs on single frames, not a quarter:
+# the clip stage at a high learning rate gives back pose it learned on single frames
+# (validation 2D 29 -> 36-38 px at lr 3e-3), and with 4 + 4 the clips start at a lower
+# learning rate; it ended ahead on every figure (validation: action 78.9 vs 74.4 %, hand type
+# 78.0 vs 74.3 %, 2D 26.6 vs 33.2 px, best epochs 6 and 8; test: MEPE-RA 27.6 vs 34.4 mm).
 # float32 NCHW: for MobileNetV3-small the whole training step measured 270 (NCHW) vs 276
 # (channels-last) vs 188 (bf16) train frames/s at 2 threads and 175 / 133 / 107 at one
 # (python -m fhtp.benchmarks.train_throughput): its depthwise convolutions gain nothing from
@@ -108,7 +111,7 @@ class TrainConfig:
 TRAIN_PRESETS: dict[str, dict] = {
     "paper-fpha": {"channels_last": True, "amp": True},
     "paper-h2o": {"channels_last": True, "amp": True},
-    "tiny": {"epochs": 8, "frame_epochs": 2, "batch_size": 4, "workers": 1, "lr": 2e-3, "schedule": "cosine",
+    "tiny": {"epochs": 8, "frame_epochs": 4, "batch_size": 4, "workers": 1, "lr": 2e-3, "schedule": "cosine",
              "warmup_epochs": 0.25, "ema_decay": 0.998, "heatmap_weight": 0.1},
 }
 

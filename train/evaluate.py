@@ -9,7 +9,7 @@ real (unpadded) frames; a hand's pose counts only where that hand is annotated
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -232,8 +232,9 @@ def _report(preds: Predictions, num_actions: int) -> EvalReport:
         sl = slice(h * JOINTS_PER_HAND, (h + 1) * JOINTS_PER_HAND)
         keep = preds.joints_valid[:, h]
         pose[name] = M.hand_pose_metrics(preds.joints3d_pred_m[keep, sl], preds.joints3d_gt_m[keep, sl], preds.num_hands)
-        err2d[name] = _mean_2d_error_px(preds, keep, sl)
-        breakdown[name] = joint2d_breakdown(preds, keep, sl)
+        errors = _joint_errors_px(preds, keep, sl)
+        err2d[name] = None if errors is None else float(errors.mean())
+        breakdown[name] = _joint2d_breakdown(errors, preds, keep, sl)
     hand_type = {}
     if preds.hand_type_pred is not None:
         for i, name in enumerate(names[-preds.typed_hands:]):
@@ -256,11 +257,6 @@ def _joint_errors_px(preds: Predictions, keep: np.ndarray, joints: slice) -> np.
     return d * (REFERENCE_WIDTH_PX / preds.input_width)
 
 
-def _mean_2d_error_px(preds: Predictions, keep: np.ndarray, joints: slice) -> float | None:
-    d = _joint_errors_px(preds, keep, joints)
-    return None if d is None else float(d.mean())
-
-
 @dataclass
 class Joint2DBreakdown:
     """Where one hand's mean 2D error comes from: joints whose true position lies inside the
@@ -273,17 +269,15 @@ class Joint2DBreakdown:
     per_joint_px: list[float] | None  # (21,) in the skeleton's joint order
 
     def to_dict(self) -> dict:
-        return {"in_frame_share": self.in_frame_share, "in_frame_px": self.in_frame_px,
-                "out_of_frame_px": self.out_of_frame_px, "per_joint_px": self.per_joint_px}
+        return asdict(self)
 
 
-def joint2d_breakdown(preds: Predictions, keep: np.ndarray, joints: slice) -> Joint2DBreakdown:
-    d = _joint_errors_px(preds, keep, joints)
+def _joint2d_breakdown(d: np.ndarray | None, preds: Predictions, keep: np.ndarray, joints: slice) -> Joint2DBreakdown:
+    """d: the hand's (frames, joints) errors from _joint_errors_px(preds, keep, joints)."""
     if d is None:
         return Joint2DBreakdown(None, None, None, None)
     gt = preds.joints2d_gt_px[keep, joints]
-    inside = ((gt[..., 0] >= 0) & (gt[..., 0] < preds.input_width)
-              & (gt[..., 1] >= 0) & (gt[..., 1] < preds.input_height))
+    inside = (gt[..., 0] >= 0) & (gt[..., 0] < preds.input_width) & (gt[..., 1] >= 0) & (gt[..., 1] < preds.input_height)
 
     def mean(values: np.ndarray) -> float | None:
         return float(values.mean()) if values.size else None

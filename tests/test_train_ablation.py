@@ -1,5 +1,8 @@
-"""The ablation table: mean ± sample std over seeds, rows in the paper's order."""
+"""The ablation: its table (mean ± sample std over seeds, rows in the paper's order) and the command
+that trains every setting and writes it."""
 from __future__ import annotations
+
+import json
 
 import pytest
 
@@ -41,3 +44,24 @@ def test_every_setting_changes_the_model_config():
     assert [configs[k].hand_type_feature for k in ("aux", "probs", "text")] == ["aux", "probs", "text"]
     for key, cue in (("text-no-image", "hand_feature"), ("text-no-pose", "pose"), ("text-no-object", "object")):
         assert cue not in configs[key].global_cues and len(configs[key].global_cues) == 2
+
+
+def test_the_ablation_trains_each_setting_and_writes_its_table(tmp_path_factory, tmp_path):
+    from click.testing import CliRunner
+    from synth_tree import SMALL_SETS, small_fpha_tree
+
+    from fhtp.train.ablation import main
+
+    args = ["--root", str(small_fpha_tree(tmp_path_factory)), "--out", str(tmp_path), "--seeds", "0",
+            "--settings", "none,text", "--epochs", "2", "--workers", "0", "--threads", "1"]
+    for s in SMALL_SETS:
+        args += ["--set", s]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+    report = json.loads((tmp_path / "ablation.json").read_text(encoding="utf-8"))
+    # --epochs alone keeps the tiny preset's share of single-frame epochs, as fhtp-train does.
+    assert (report["train"]["epochs"], report["train"]["frame_epochs"]) == (2, 1)
+    assert [row["setting"] for row in report["rows"]] == ["none", "text"]
+    table = (tmp_path / "ablation.md").read_text(encoding="utf-8")
+    assert "1 single-frame + 1 clip epochs, lr 0.002" in table.splitlines()[0]
+    assert any(line.startswith("| FHTP: hand-type text embedding") for line in table.splitlines())

@@ -74,6 +74,14 @@ def test_cosine_schedule_warms_up_then_decays_to_the_floor():
     assert lr_factor(cfg, 40, 40, 10) == pytest.approx(0.05)
 
 
+def test_a_new_epoch_count_keeps_the_share_of_single_frame_epochs_unless_given():
+    cfg = TrainConfig(epochs=8, frame_epochs=4, schedule="cosine", warmup_epochs=0.25, lr=2e-3)
+    assert (cfg.with_epochs(6).epochs, cfg.with_epochs(6).frame_epochs) == (6, 3)
+    assert cfg.with_epochs(6, 5).frame_epochs == 5 and cfg.with_epochs(None).frame_epochs == 4
+    assert cfg.with_epochs(4, batch_size=2).batch_size == 2
+    assert cfg.with_epochs(6).schedule_text() == "3 single-frame + 3 clip epochs, lr 0.002, 0.25-epoch warm-up, cosine to 2e-05"
+    assert TrainConfig(epochs=45).schedule_text() == "45 epochs, lr 3e-05, /10 every 15 epochs"
+
 def test_ema_follows_the_weights_with_the_warm_up_ramp():
     model, _ = model_and_batch()
     ema = ModelEMA(model, decay=0.99)

@@ -148,13 +148,16 @@ def table_markdown(rows: list[dict], header: str) -> str:
 @click.option("--preset", default="tiny", show_default=True)
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Model config override for every run.")
 @click.option("--epochs", type=click.IntRange(min=1), default=6, show_default=True, help="Epochs per run (shorter than the headline model).")
-@click.option("--lr-step", "lr_step_epochs", type=click.IntRange(min=1), default=5, show_default=True)
+@click.option("--frame-epochs", type=click.IntRange(min=0),
+              help="How many of them are the single-frame stage (default: the preset's share of --epochs).")
+@click.option("--lr-step", "lr_step_epochs", type=click.IntRange(min=1),
+              help="The step schedule's epochs between lr drops (default: the preset's; a cosine preset ignores it).")
 @click.option("--batch-size", type=click.IntRange(min=1), help="Default: the preset's.")
 @click.option("--workers", type=click.IntRange(min=0), default=1, show_default=True)
 @click.option("--cache-dir", type=click.Path(file_okay=False))
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="PyTorch CPU threads (on shared cores one is often faster than two).")
-def main(data_kind, root, out_dir, seeds, setting_keys, preset, overrides, epochs, lr_step_epochs,
+def main(data_kind, root, out_dir, seeds, setting_keys, preset, overrides, epochs, frame_epochs, lr_step_epochs,
          batch_size, workers, cache_dir, threads):
     """Train and evaluate every (setting, seed); write ablation.md and ablation.json into --out."""
     import torch
@@ -183,22 +186,20 @@ def main(data_kind, root, out_dir, seeds, setting_keys, preset, overrides, epoch
             f.write(line + "\n")
 
     cfg = preset_config(preset).with_overrides(list(overrides))
-    tc = train_preset(preset).replace(epochs=epochs, lr_step_epochs=lr_step_epochs, batch_size=batch_size,
-                                      workers=workers)
+    tc = train_preset(preset).with_epochs(epochs, frame_epochs, lr_step_epochs=lr_step_epochs, batch_size=batch_size,
+                                          workers=workers)
     spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir)
     prepared = prepare_data(spec, cfg, list(overrides), seed=0)
     test_set = open_split(spec, "test", prepared.cfg, prepared.taxonomy, training=False)
-    log(f"ablation: {len(chosen)} settings x {len(seed_list)} seeds, {tc.epochs} epochs each "
-        f"(lr {tc.lr:g}, /{1 / tc.lr_gamma:g} at epoch {tc.lr_step_epochs}, batch {tc.batch_size}, "
-        f"{len(prepared.train_set)} training clips per epoch), "
+    log(f"ablation: {len(chosen)} settings x {len(seed_list)} seeds, each {tc.schedule_text()} "
+        f"(batch {tc.batch_size}, {len(prepared.train_set)} training clips per epoch), "
         f"{len(test_set)} test windows")
     t0 = time.perf_counter()
     results = [run_one(by_key[k], seed, prepared, test_set, spec, list(overrides), tc, out, log)
                for seed in seed_list for k in chosen]
     rows = summarise(results)
     header = (f"Ablation (paper Table 3 shape) on `{root}` ({data_kind}), preset `{preset}`"
-              f"{' with ' + ' '.join(overrides) if overrides else ''}: {tc.epochs} epochs per run "
-              f"(a shorter schedule than the headline tiny model), seeds {', '.join(map(str, seed_list))}; "
+              f"{' with ' + ' '.join(overrides) if overrides else ''}: {tc.schedule_text()} per run, seeds {', '.join(map(str, seed_list))}; "
               f"test split (held-out subjects), mean ± std over seeds. Action accuracy is per video.")
     (out / "ablation.md").write_text(table_markdown(rows, header), encoding="utf-8")
     (out / "ablation.json").write_text(json.dumps(

@@ -119,11 +119,7 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
         if not data_kind or not root:
             raise click.UsageError("--data and --root are required")
         cfg = preset_config(preset).with_overrides(list(overrides))
-        preset_train = train_preset(preset)
-        if epochs is not None and frame_epochs is None:
-            # --epochs alone keeps the preset's share of single-frame epochs.
-            cli_train["frame_epochs"] = int(preset_train.frame_epochs * epochs / preset_train.epochs)
-        train_cfg = preset_train.replace(**cli_train)
+        train_cfg = train_preset(preset).with_epochs(**cli_train)
         spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir, hand_type_labels=hand_type_labels)
     if not spec.data or not spec.root:
         raise click.UsageError("--data and --root are required")

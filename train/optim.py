@@ -89,6 +89,23 @@ class TrainConfig:
     def replace(self, **changes) -> "TrainConfig":
         return TrainConfig.from_dict({**self.to_dict(), **{k: v for k, v in changes.items() if v is not None}})
 
+    def with_epochs(self, epochs: int | None, frame_epochs: int | None = None, **changes) -> "TrainConfig":
+        """These settings with `epochs` in total (None: as they are) and the other changes; without
+        frame_epochs, a new epoch count keeps this config's share of single-frame epochs."""
+        if epochs is not None and frame_epochs is None:
+            frame_epochs = int(self.frame_epochs * epochs / self.epochs)
+        return self.replace(epochs=epochs, frame_epochs=frame_epochs, **changes)
+
+    def schedule_text(self) -> str:
+        """The epochs and the learning-rate schedule in words, for logs and table headers."""
+        stages = (f"{self.frame_epochs} single-frame + {self.epochs - self.frame_epochs} clip epochs"
+                  if self.frame_epochs else f"{self.epochs} epochs")
+        if self.schedule == "cosine":
+            lr = f"lr {self.lr:g}, {self.warmup_epochs:g}-epoch warm-up, cosine to {self.lr * self.min_lr_ratio:g}"
+        else:
+            lr = f"lr {self.lr:g}, /{1 / self.lr_gamma:g} every {self.lr_step_epochs} epochs"
+        return f"{stages}, {lr}"
+
 
 # The tiny preset trains from scratch (no ImageNet weights here) on 2 CPU cores: first a
 # single-frame stage (batches of 64 independent frames: BatchNorm and the pose head see

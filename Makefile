@@ -57,7 +57,8 @@ demo-model: venv
 # the H2O layout's 4 subjects (train 1-2, validation 3, test 4) plus 6 extra training subjects,
 # the tiny preset with the single-frame stage it was trained with (2 of 8 epochs, the preset's
 # before it became 4), its test evaluation (runs/h2o-model/eval-test) and an export to
-# runs/h2o-bundle.
+# runs/h2o-bundle. One thread in the preset's NCHW layout: channels-last at one thread is MobileNetV3's
+# slowest float32 setting (133 vs 175 train frames/s, the README's train-throughput table).
 H2O_DATA ?= runs/h2o-data
 H2O_RUN ?= runs/h2o-model
 h2o-model: venv
@@ -65,7 +66,7 @@ h2o-model: venv
 		--workers 2 --overwrite
 	rm -rf $(H2O_RUN)
 	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(H2O_DATA) --cache-dir $(H2O_DATA)-cache \
-		--out $(H2O_RUN) --seed 0 --frame-epochs 2 --channels-last --threads 1 --no-progress
+		--out $(H2O_RUN) --seed 0 --frame-epochs 2 --threads 1 --no-progress
 	$(VENV)/bin/fhtp-eval $(H2O_RUN) --data synth --root $(H2O_DATA) --cache-dir $(H2O_DATA)-cache --split test \
 		--threads 1 --out $(H2O_RUN)/eval-test
 	$(VENV)/bin/fhtp-export $(H2O_RUN)/best.safetensors --out runs/h2o-bundle --int8 --force

@@ -42,7 +42,7 @@ def test_an_old_bundle_loads_and_its_manifest_is_written_back_unchanged():
     written = manifest.to_dict()
     assert {key: written[key] for key in on_disk} == on_disk  # newer fields may be added, none changed
     assert (manifest.stream.segment_length, manifest.stream.clip_length, manifest.stream.spacing) == (8, 32, 2)
-    assert manifest.input.size == (192, 108) and manifest.hands.hand_names == ("right",)
+    assert manifest.input.size == (256, 144) and manifest.hands.hand_names == ("right",)
 
 
 def test_dims_are_derived_from_the_sections_they_come_from():

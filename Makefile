@@ -34,9 +34,10 @@ demo:
 # `make demo-model`: rebuild the shipped demo model and sample clip exactly, then the figures
 # in docs/ (learning curves, a contact sheet of the demo clip with predictions drawn).
 # The benchmark's 6 subjects (test 5-6, validation 4) plus 6 extra training subjects.
-# Generation ~10 min, training ~41 min on 2 quiet cores (the tiny preset's 8 epochs: 4 on
-# single frames, 4 on clips; channels-last and two threads as the shipped model was made; on
-# cores shared with other jobs pass THREADS=1, which is faster there), export ~1 min.
+# On 2 quiet cores of the previous rounds' Intel machine generation ~10 min and training
+# ~63 min (estimated), on this round's AMD machine ~14 and ~80 (the tiny preset's 8 epochs at
+# 256x144: 4 on single frames, 4 on clips; channels-last and two threads as the shipped model
+# was made; on cores shared with other jobs pass THREADS=1, which is faster there), export ~1 min.
 THREADS ?= 2
 DEMO_DATA ?= runs/demo-data
 DEMO_RUN ?= runs/demo-model

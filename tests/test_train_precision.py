@@ -82,6 +82,7 @@ def test_a_new_epoch_count_keeps_the_share_of_single_frame_epochs_unless_given()
     assert cfg.with_epochs(6).schedule_text() == "3 single-frame + 3 clip epochs, lr 0.002, 0.25-epoch warm-up, cosine to 2e-05"
     assert TrainConfig(epochs=45).schedule_text() == "45 epochs, lr 3e-05, /10 every 15 epochs"
 
+
 def test_ema_follows_the_weights_with_the_warm_up_ramp():
     model, _ = model_and_batch()
     ema = ModelEMA(model, decay=0.99)

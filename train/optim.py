@@ -115,7 +115,7 @@ class TrainConfig:
 # (fhtp.train.heatmap), batch 4 clips, one loader worker. 8 epochs (4 + 4) at the preset's
 # 256x144 take about 80 minutes on 2 quiet cores of an AMD machine without AVX-512 on the
 # default tree with its 9 training subjects (the README's results). At 192x108 an epoch is
-# about 1.55x shorter, and the run ended behind on every test figure (action 76.7 vs 84.4 %,
+# about 1.54x shorter, and the run ended behind on every test figure (action 76.7 vs 84.4 %,
 # hand type 77.3 vs 80.5 %, 2D 24.0 vs 22.3 px). lr 2e-3, not 1e-3: the model underfits, and
 # the same run at 2e-3 ended better on every validation figure but the 2D error. Half the
 # epochs on single frames, not a quarter: the clip stage at a high learning rate gives back

@@ -261,7 +261,12 @@ def run_kernels(threads_list: list[int], quick: bool, log: Callable[[str], None]
         try:
             import torch
 
+            from fhtp.train.loop import cpu_has_bf16
+
             torch_kernels = _torch_kernels(size, rng)
+            if not cpu_has_bf16():
+                torch_kernels = [k for k in torch_kernels if k[1] != "bf16"]
+                skipped.append("torch bf16 matmul: this CPU has no bfloat16 instructions (AVX512-BF16 or AMX)")
             impls = onednn_implementations()
         except ImportError:
             torch = None

@@ -1,7 +1,7 @@
 """Training throughput on this CPU: train frames/s per backbone and setting, and the share
 of the machine's matmul limit each setting reaches.
 
-    python -m fhtp.benchmarks.train_throughput --backbones mobilenetv3_small_050,resnet18 --size 192x108
+    python -m fhtp.benchmarks.train_throughput --backbones mobilenetv3_small_050,resnet18 --size 256x144
 
 One step is what fhtp-train does per batch: the whole FHTP forward on B clips of K frames,
 the HTT loss, backward and an Adam update, on a random-init model with random inputs (the
@@ -31,6 +31,11 @@ from .timing import TimingPlan, time_calls
 SETTINGS = ("fp32", "fp32-cl", "bf16-cl")
 
 
+def _precision(setting: str) -> str:
+    """The arithmetic a setting runs in: "bf16" or "fp32"."""
+    return "bf16" if setting.startswith("bf16") else "fp32"
+
+
 @dataclass(frozen=True)
 class ThroughputRow:
     backbone: str
@@ -46,15 +51,16 @@ class ThroughputRow:
     share_of_limit: float
 
 
-def matmul_limits_gflops(size: int = 2048) -> dict[str, float]:
-    """{"fp32", "bf16"}: GFLOP/s of the fastest size x size torch.mm (peak.py's torch kernels)."""
+def matmul_limits_gflops(size: int = 2048, precisions: tuple[str, ...] = ("fp32", "bf16")) -> dict[str, float]:
+    """{precision: GFLOP/s} of the fastest size x size torch.mm (peak.py's torch kernels), for
+    each of precisions ("fp32", "bf16")."""
     import numpy as np
 
     from .peak import _torch_kernels
 
     limits = {}
     for _, precision, _, ops, fn, _ in _torch_kernels(size, np.random.default_rng(0)):
-        if precision in ("fp32", "bf16"):
+        if precision in precisions:
             limits[precision] = ops / (time_calls(fn, TimingPlan(1, 6, 6, 0.0)).min_ms / 1e3) / 1e9
     return limits
 
@@ -111,14 +117,14 @@ def measure_setting(backbone: str, setting: str, width: int, height: int, clips:
 
     model = build_train_model(backbone, width, height)
     gflop = forward_gflop_per_frame(model)
-    train_cfg = TrainConfig(amp=setting.startswith("bf16"), channels_last=setting.endswith("-cl"))
+    train_cfg = TrainConfig(amp=_precision(setting) == "bf16", channels_last=setting.endswith("-cl"))
     step = TrainStep(model, train_cfg, torch.device("cpu"))
     batch = random_batch(model.cfg, clips)
     latency = time_calls(lambda: step(batch), TimingPlan(warmup=2, min_runs=steps, max_runs=steps, min_time_s=0.0))
     median, p95 = latency.median_ms / 1e3, latency.p95_ms / 1e3
     frames = clips * model.cfg.clip_length
     achieved = 3.0 * gflop * frames / median
-    limit = limits["bf16" if setting.startswith("bf16") else "fp32"]
+    limit = limits[_precision(setting)]
     return ThroughputRow(backbone, setting, f"{width}x{height}", f"{clips}x{model.cfg.clip_length}",
                          round(1e3 * median, 1), round(1e3 * p95, 1), round(frames / median, 1), round(gflop, 4),
                          round(achieved, 1), round(limit, 1), round(achieved / limit, 4))
@@ -140,7 +146,7 @@ def markdown(rows: list[ThroughputRow], threads: int) -> str:
 @click.option("--backbones", default="mobilenetv3_small_050,resnet18", show_default=True,
               help="Comma-separated timm backbone names.")
 @click.option("--settings", default=",".join(SETTINGS), show_default=True, help=f"Comma-separated, of {', '.join(SETTINGS)}.")
-@click.option("--size", default="192x108", show_default=True, help="Input size WxH.")
+@click.option("--size", help="Input size WxH (default: the tiny preset's input).")
 @click.option("--clips", type=click.IntRange(min=1), default=4, show_default=True, help="Clips per step.")
 @click.option("--steps", type=click.IntRange(min=1), default=5, show_default=True, help="Measured steps per setting.")
 @click.option("--threads", type=click.IntRange(min=1), default=None, help="torch threads (default: all cores).")
@@ -149,10 +155,16 @@ def main(backbones, settings, size, clips, steps, threads, out):
     """Train frames/s per backbone and setting, and the share of the machine's limit."""
     threads = threads or usable_cores()
     torch.set_num_threads(threads)
-    try:
-        width, height = (int(v) for v in size.lower().split("x"))
-    except ValueError:
-        raise click.BadParameter(f"{size!r}: expected WxH, e.g. 192x108", param_hint="--size") from None
+    if size is None:
+        from fhtp.models.config import preset_config
+
+        tiny = preset_config("tiny")
+        width, height = tiny.input_width, tiny.input_height
+    else:
+        try:
+            width, height = (int(v) for v in size.lower().split("x"))
+        except ValueError:
+            raise click.BadParameter(f"{size!r}: expected WxH, e.g. 256x144", param_hint="--size") from None
     wanted = [s.strip() for s in settings.split(",") if s.strip()]
     bad = [s for s in wanted if s not in SETTINGS]
     if bad:
@@ -163,15 +175,26 @@ def main(backbones, settings, size, clips, steps, threads, out):
     unknown = [b for b in names if not timm.is_model(b)]
     if unknown:
         raise click.BadParameter(f"{', '.join(unknown)}: not a timm model name", param_hint="--backbones")
-    limits = matmul_limits_gflops()
-    click.echo(f"limits ({threads} threads): fp32 {limits['fp32']:.0f} GFLOP/s, bf16 {limits['bf16']:.0f} GFLOP/s",
+    from fhtp.train.loop import cpu_has_bf16
+
+    bf16 = [s for s in wanted if _precision(s) == "bf16"]
+    if bf16 and not cpu_has_bf16():
+        click.echo(f"note: this CPU has no bfloat16 instructions (AVX512-BF16 or AMX), so fhtp-train's --amp trains "
+                   f"in float32 here; skipping {', '.join(bf16)}", err=True)
+        wanted = [s for s in wanted if s not in bf16]
+        if not wanted:
+            raise click.BadParameter("only bfloat16 settings, and this CPU has no bfloat16 instructions: add fp32 or "
+                                     "fp32-cl", param_hint="--settings")
+    precisions = tuple(dict.fromkeys(_precision(s) for s in wanted))
+    limits = matmul_limits_gflops(precisions=precisions)
+    click.echo(f"limits ({threads} threads): " + ", ".join(f"{p} {limits[p]:.0f} GFLOP/s" for p in precisions),
                err=True)
     rows = []
     for backbone in names:
         for setting in wanted:
             row = measure_setting(backbone, setting, width, height, clips, steps, limits)
             click.echo(f"{backbone} {setting}: {row.train_frames_per_s:.0f} train frames/s "
-                       f"({100 * row.share_of_limit:.1f} % of the {setting[:4]} limit)", err=True)
+                       f"({100 * row.share_of_limit:.1f} % of the {_precision(setting)} limit)", err=True)
             rows.append(row)
     click.echo(markdown(rows, threads))
     if out:

@@ -170,14 +170,19 @@ class ModelEMA:
         self.updates = int(state.get("ema_updates", torch.tensor(0)))
 
 
+def cpu_has_bf16() -> bool:
+    """Whether this CPU has bfloat16 instructions (AVX512-BF16 or AMX). Without them torch's
+    bfloat16 kernels fall back to slow conversions (a 512x512 bf16 mm ran at about 1 GFLOP/s
+    on an AMD EPYC without AVX-512)."""
+    cpu = getattr(torch, "cpu", None)
+    checks = [getattr(cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
+    return any(check is not None and check() for check in checks)
+
+
 def amp_available(device: torch.device, log: Callable[[str], None] = print) -> bool:
     """Whether mixed precision can run on device: CUDA always; a CPU only with bfloat16
     instructions (AVX512-BF16 or AMX), else a one-line notice and float32."""
-    if device.type != "cpu":
-        return True
-    cpu = getattr(torch, "cpu", None)
-    checks = [getattr(cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
-    if any(check is not None and check() for check in checks):
+    if device.type != "cpu" or cpu_has_bf16():
         return True
     log("note: this CPU has no bfloat16 instructions (AVX512-BF16 or AMX); training in float32 instead of --amp")
     return False

@@ -57,6 +57,20 @@ def test_accuracies_per_hand_and_per_video():
     assert report.action_confusion.tolist() == [[1, 0], [1, 0]]
 
 
+def test_hand_type_confusion_per_hand_gives_recall_and_the_class_taken_instead(tmp_path):
+    labels = Labels(actions=LABELS.actions, objects=LABELS.objects, hand_types=[f"type{t}" for t in range(31)])
+    report = compute_report(two_hand_predictions(), labels)
+    right = report.hand_type_confusion["right"]
+    assert right.shape == (31, 31)
+    assert (right[2, 2], right[3, 3], right[3, 4], right.sum()) == (1, 1, 1, 3)  # the unknown frame is not counted
+    assert np.trace(right) / right.sum() == pytest.approx(report.hand_type["right"].value)
+    md = report_markdown(report)
+    assert "| type3 | 2 | 50.00 | type4 (100 %) |" in md and "| type2 | 1 | 100.00 | – |" in md
+    write_report(report, tmp_path, labels)
+    data = json.loads((tmp_path / "metrics.json").read_text())
+    assert data["hand_type"]["right"]["confusion"][3][4] == 1 and data["labels"]["hand_types"][3] == "type3"
+
+
 def test_per_action_breakdown_splits_by_ground_truth_action():
     report = compute_report(two_hand_predictions(), LABELS, per_action=True)
     assert set(report.per_action) == {"open", "pour"}

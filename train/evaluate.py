@@ -137,6 +137,9 @@ class EvalReport:
     joints2d_err_px: dict[str, float | None]  # per hand: mean 2D joint error, px of a 480-wide frame (REFERENCE_WIDTH_PX)
     joints2d: dict[str, "Joint2DBreakdown"]  # per hand: where that 2D error comes from
     action_confusion: np.ndarray = field(repr=False)  # (A, A) per video, rows = ground truth
+    # per typed hand: (T, T) per frame over the known hand types, rows = ground truth
+    hand_type_confusion: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    hand_type_names: list[str] = field(default_factory=list, repr=False)  # the confusion's classes
     per_action: dict[str, dict] | None = None
 
     # ---- summaries over hands (the mean of the per-hand figures)
@@ -195,7 +198,8 @@ class EvalReport:
             "action": {"video": self.action_video.to_dict(), "window": self.action_window.to_dict(),
                        "confusion_video": self.action_confusion.tolist()},
             "object": self.object.to_dict(),
-            "hand_type": {h: a.to_dict() for h, a in self.hand_type.items()},
+            "hand_type": {h: {**a.to_dict(), "confusion": self.hand_type_confusion[h].tolist()}
+                          for h, a in self.hand_type.items()},
             "pose": {h: m.to_dict() for h, m in self.pose.items()},
             "joints2d_err_px": self.joints2d_err_px,
             "joints2d_breakdown": {h: b.to_dict() for h, b in self.joints2d.items()},
@@ -205,7 +209,7 @@ class EvalReport:
 
 def compute_report(preds: Predictions, labels: Labels, per_action: bool = False) -> EvalReport:
     """Reduce predictions to the metrics. per_action adds a breakdown by ground-truth action."""
-    report = _report(preds, len(labels.actions))
+    report = _report(preds, len(labels.actions), labels.hand_types)
     if per_action:
         report.per_action = {}
         video_action = dict(zip(*_video_targets(preds)))
@@ -213,7 +217,7 @@ def compute_report(preds: Predictions, labels: Labels, per_action: bool = False)
             videos = {v for v, t in video_action.items() if t == a}
             if not videos:
                 continue
-            sub = _report(_subset(preds, videos), len(labels.actions))
+            sub = _report(_subset(preds, videos), len(labels.actions), labels.hand_types)
             report.per_action[name] = {"videos": sub.videos, **sub.summary()}
     return report
 
@@ -223,7 +227,7 @@ def _video_targets(preds: Predictions) -> tuple[list[str], list[int]]:
     return va.videos, va.target.tolist()
 
 
-def _report(preds: Predictions, num_actions: int) -> EvalReport:
+def _report(preds: Predictions, num_actions: int, hand_types: list[str]) -> EvalReport:
     names = hand_names(preds.num_hands)
     va = M.video_actions(preds.window_logits, preds.window_video, preds.window_action)
     window_pred = preds.window_logits.argmax(axis=1) if len(preds.window_logits) else np.zeros(0, np.int64)
@@ -235,16 +239,19 @@ def _report(preds: Predictions, num_actions: int) -> EvalReport:
         errors = _joint_errors_px(preds, keep, sl)
         err2d[name] = None if errors is None else float(errors.mean())
         breakdown[name] = _joint2d_breakdown(errors, preds, keep, sl)
-    hand_type = {}
+    hand_type, hand_type_confusion = {}, {}
     if preds.hand_type_pred is not None:
         for i, name in enumerate(names[-preds.typed_hands:]):
             hand_type[name] = M.frame_accuracy(preds.hand_type_pred[:, i], preds.hand_type_gt[:, i])
+            hand_type_confusion[name] = M.confusion_matrix(preds.hand_type_pred[:, i], preds.hand_type_gt[:, i],
+                                                           len(hand_types))
     return EvalReport(
         num_hands=preds.num_hands, videos=len(va.videos), windows=len(preds.window_video),
         frames=len(preds.frame_video),
         action_video=va.accuracy(), action_window=M.frame_accuracy(window_pred, preds.window_action),
         object=M.frame_accuracy(preds.object_pred, preds.object_gt), hand_type=hand_type, pose=pose,
         joints2d_err_px=err2d, joints2d=breakdown, action_confusion=M.confusion_matrix(va.pred, va.target, num_actions),
+        hand_type_confusion=hand_type_confusion, hand_type_names=list(hand_types),
     )
 
 
@@ -318,7 +325,8 @@ def _num(x: float | None, digits: int = 2) -> str:
 
 
 def report_markdown(report: EvalReport, title: str = "fhtp-eval") -> str:
-    """The report as Markdown: a summary table, a per-hand pose table, and the per-action breakdown."""
+    """The report as Markdown: a summary table, a per-hand pose table, the 2D error's breakdown,
+    per hand-type recall and the per-action breakdown."""
     s = report.summary()
     lines = [f"## {title}", "",
              f"{report.videos} videos, {report.windows} windows, {report.frames} frames.", "",
@@ -338,6 +346,7 @@ def report_markdown(report: EvalReport, title: str = "fhtp-eval") -> str:
         lines.append(f"| {hand} | {m.camera.frames} | {_num(m.camera.epe_mean_mm)} | {_num(m.camera.auc, 3)} | "
                      f"{_num(m.root_aligned.epe_mean_mm)} | {_num(m.root_aligned.auc, 3)} |")
     lines += _breakdown_markdown(report.joints2d)
+    lines += _hand_type_markdown(report.hand_type_confusion, report.hand_type_names)
     if report.per_action:
         lines += ["", "| action | videos | video acc (%) | window acc (%) | hand-type acc (%) | MEPE (mm) |",
                   "|---|---|---|---|---|---|"]
@@ -345,6 +354,22 @@ def report_markdown(report: EvalReport, title: str = "fhtp-eval") -> str:
             lines.append(f"| {name} | {row['videos']} | {_pct(row['action_video_acc'])} | {_pct(row['action_window_acc'])} | "
                          f"{_pct(row['hand_type_acc'])} | {_num(row['mepe_mm'])} |")
     return "\n".join(lines) + "\n"
+
+
+def _hand_type_markdown(confusion: dict[str, np.ndarray], names: list[str]) -> list[str]:
+    """Per typed hand and hand type that occurs: its frames, recall and the class most often
+    predicted instead (rows of the per-frame confusion)."""
+    lines = []
+    for hand, matrix in confusion.items():
+        lines += ["", f"Hand types, {hand} hand (per frame; recall = share of the type's frames predicted as it):", "",
+                  "| hand type | frames | recall (%) | most often taken for (share of its misses) |", "|---|---|---|---|"]
+        for t in np.nonzero(matrix.sum(axis=1))[0]:
+            row = matrix[t]
+            misses = row.copy()
+            misses[t] = 0
+            instead = (f"{names[misses.argmax()]} ({100.0 * misses.max() / misses.sum():.0f} %)" if misses.sum() else "–")
+            lines.append(f"| {names[t]} | {row.sum()} | {_pct(row[t] / row.sum())} | {instead} |")
+    return lines
 
 
 def _breakdown_markdown(joints2d: dict[str, Joint2DBreakdown]) -> list[str]:
@@ -368,7 +393,7 @@ def write_report(report: EvalReport, out_dir: str | Path, labels: Labels, extra:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     data = report.to_dict()
-    data["labels"] = {"actions": labels.actions}
+    data["labels"] = {"actions": labels.actions, "hand_types": labels.hand_types}
     if extra:
         data["source"] = extra
     paths = [out / "metrics.json", out / "metrics.md", out / "pck_curves.png", out / "confusion_actions.png"]

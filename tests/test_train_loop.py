@@ -19,7 +19,7 @@ from fhtp.train.optim import TrainConfig
 INTRINSICS = {"fx": 1395.7, "fy": 1395.7, "cx": 935.7, "cy": 540.7, "width": 1920, "height": 1080}
 
 
-def run(run_dir, epochs, resume=False, **train):
+def run(run_dir, epochs, resume=False, log=None, **train):
     cfg = small_config(dropout=0.1)  # dropout: the torch generator matters for bit-exactness
     torch.manual_seed(0)
     model = FHTP(cfg)
@@ -28,7 +28,7 @@ def run(run_dir, epochs, resume=False, **train):
                         **train})
     return fit(model, train_set, val_set, tc, run_dir, labels=train_set.labels, taxonomy=load_taxonomy(),
                extra={"default_intrinsics": INTRINSICS}, resume=resume, collate_fn=collate, progress=False,
-               log=lambda line: None)
+               log=log or (lambda line: None))
 
 
 def test_a_run_directory_holds_config_metrics_and_loadable_checkpoints(tmp_path):
@@ -44,6 +44,16 @@ def test_a_run_directory_holds_config_metrics_and_loadable_checkpoints(tmp_path)
     assert last.extra["epoch"] == 2
     assert last.extra["default_intrinsics"] == INTRINSICS
     assert load_checkpoint(tmp_path / "best.safetensors").extra["epoch"] == result.best["epoch"]
+
+
+def test_the_epoch_line_shows_the_learning_rate_the_warm_up_reached(tmp_path):
+    # A per-step warm-up: the first step's lr alone would read as if the run never warmed up.
+    printed: list[str] = []
+    run(tmp_path, epochs=2, log=printed.append, schedule="cosine", warmup_epochs=1.0)
+    first = read_metrics(tmp_path)[0]
+    assert first["lr"] < first["lr_end"] == pytest.approx(1e-3)
+    epoch_line = next(line for line in printed if line.startswith("epoch 1/2"))
+    assert f"lr {first['lr']:.2g}->0.001 " in epoch_line
 
 
 def test_resume_continues_bit_exactly(tmp_path):

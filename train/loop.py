@@ -311,7 +311,10 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
             scheduler.step()
         train_losses = D.all_reduce_mean(train_losses, ctx)
 
-        line: dict = {"epoch": epoch + 1, "stage": stage, "lr": lr, "steps": steps, "train": train_losses}
+        # lr: the epoch's first step; lr_end: where the schedule stands after its last step (a
+        # per-step warm-up or cosine moves it within the epoch).
+        line: dict = {"epoch": epoch + 1, "stage": stage, "lr": lr, "lr_end": optimizer.param_groups[0]["lr"],
+                      "steps": steps, "train": train_losses}
         last_epoch = epoch + 1 == train_cfg.epochs
         eval_model = ema.module if ema is not None else model
         if val_loader is not None and ((epoch + 1) % train_cfg.val_every == 0 or last_epoch):
@@ -459,7 +462,10 @@ def _loss_text(means: dict[str, float]) -> str:
 
 
 def _epoch_text(line: dict, epochs: int, improved: bool) -> str:
-    text = f"epoch {line['epoch']}/{epochs} ({line.get('stage', 'clips')})  {_loss_text(line['train'])}  lr {line['lr']:.2g}  {line['epoch_s']:.0f} s"
+    lr = f"{line['lr']:.2g}"
+    if f"{line.get('lr_end', line['lr']):.2g}" != lr:
+        lr += f"->{line['lr_end']:.2g}"
+    text = f"epoch {line['epoch']}/{epochs} ({line.get('stage', 'clips')})  {_loss_text(line['train'])}  lr {lr}  {line['epoch_s']:.0f} s"
     val = line.get("val")
     if val:
         def pct(x):

@@ -120,12 +120,24 @@ def load_weights_file(path: Path) -> dict[str, torch.Tensor]:
     return state
 
 
+def stage_at_stride(backbone: nn.Module, stride: int) -> tuple[int, dict] | None:
+    """(index in feature_info, its entry) of the backbone's last stage at `stride`, or None."""
+    stages = [(i, info) for i, info in enumerate(getattr(backbone, "feature_info", [])) if info["reduction"] == stride]
+    return stages[-1] if stages else None
+
+
+ATTENTION_STRIDE = 16
+
+
 class FrameEncoder(nn.Module):
     """Normalised frames (N, 3, H, W) -> F_I (N, d_model).
 
     encoder_pool=avg: mean over the final map, then a projection when its width differs
     from d_model. encoder_pool=flatten: 1x1 conv to a few channels (`reduce`), flatten the
     (c, h, w) map, project to d_model: the vector keeps the layout of the frame.
+    encoder_attention_maps=M > 0 adds attention pooling on the stride-16 map: M spatial
+    softmax maps (`attention_logits`) each pool a feature vector (`attention_values`), and
+    their projection is added to F_I.
     """
 
     def __init__(self, cfg: FHTPConfig):
@@ -143,13 +155,34 @@ class FrameEncoder(nn.Module):
         else:
             self.reduce = None
             self.proj = nn.Identity() if width == cfg.d_model else nn.Linear(width, cfg.d_model)
+        self.attention_stage = None
+        if cfg.encoder_attention_maps:
+            stage = stage_at_stride(self.backbone, ATTENTION_STRIDE)
+            if stage is None or not hasattr(self.backbone, "forward_intermediates"):
+                raise ConfigError(f"config encoder_attention_maps={cfg.encoder_attention_maps}: backbone {cfg.backbone} "
+                                  f"has no stage at stride {ATTENTION_STRIDE} to pool from; set it to 0")
+            self.attention_stage, info = stage
+            m, v = cfg.encoder_attention_maps, cfg.encoder_attention_channels
+            self.attention_logits = nn.Conv2d(info["num_chs"], m, 3, padding=1)
+            self.attention_values = nn.Sequential(nn.Conv2d(info["num_chs"], v, 1), nn.ReLU())
+            self.attention_proj = nn.Linear(m * v, cfg.d_model)
         self.freeze_bn = cfg.freeze_backbone_bn
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        fmap = self.backbone.forward_features(images)  # (N, C, h, w)
+        if self.attention_stage is None:
+            fmap = self.backbone.forward_features(images)  # (N, C, h, w)
+        else:
+            fmap, (mid,) = self.backbone.forward_intermediates(images, indices=[self.attention_stage])
         if self.reduce is not None:
-            return self.proj(self.reduce(fmap).flatten(1))  # (N, c*h*w) -> (N, D)
-        return self.proj(fmap.mean(dim=(2, 3)))
+            pooled = self.proj(self.reduce(fmap).flatten(1))  # (N, c*h*w) -> (N, D)
+        else:
+            pooled = self.proj(fmap.mean(dim=(2, 3)))
+        if self.attention_stage is None:
+            return pooled
+        weights = self.attention_logits(mid).flatten(2).softmax(dim=-1)  # (N, M, h16*w16), each row sums to 1
+        values = self.attention_values(mid).flatten(2)  # (N, V, h16*w16)
+        attended = weights @ values.transpose(1, 2)  # (N, M, V)
+        return pooled + self.attention_proj(attended.flatten(1))
 
     def train(self, mode: bool = True) -> "FrameEncoder":
         super().train(mode)

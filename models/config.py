@@ -53,6 +53,12 @@ class FHTPConfig:
     # (no ImageNet weights here) learns hand position far faster that way.
     encoder_pool: str = "avg"
     encoder_flatten_channels: int = 32
+    # Attention pooling at the backbone's stride-16 stage, added to the pooled vector: each of
+    # encoder_attention_maps learned maps (a spatial softmax) pools encoder_attention_channels
+    # features where it looks, a soft crop at twice the final map's resolution. The hand types
+    # of one object differ by a finger, which the stride-32 map blurs away. 0: off.
+    encoder_attention_maps: int = 0
+    encoder_attention_channels: int = 32
 
     # --- transformers (local: short-term pose/object/hand type; global: action) ---
     d_model: int = 512
@@ -144,6 +150,8 @@ class FHTPConfig:
         need(all(s > 0 for s in self.input_std), "input_std", "must be positive")
         need(self.encoder_pool in ENCODER_POOLS, "encoder_pool", f"must be one of {', '.join(ENCODER_POOLS)}")
         need(self.encoder_flatten_channels >= 1, "encoder_flatten_channels", "must be positive")
+        need(self.encoder_attention_maps >= 0, "encoder_attention_maps", "must be 0 (off) or positive")
+        need(self.encoder_attention_channels >= 1, "encoder_attention_channels", "must be positive")
         need(self.d_model > 0 and self.d_model % self.num_heads == 0, "d_model", "must be a positive multiple of num_heads")
         need(self.local_layers >= 1 and self.global_layers >= 1, "local_layers", "each transformer needs at least one layer")
         need(0.0 <= self.dropout < 1.0, "dropout", "must be in [0, 1)")

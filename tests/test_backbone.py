@@ -44,10 +44,11 @@ def test_the_encoder_projects_to_d_model():
     assert out.shape == (2, cfg.d_model)
 
 
-def test_every_backbone_parameter_is_used():
+@pytest.mark.parametrize("attention_maps", [0, 4])
+def test_every_backbone_parameter_is_used(attention_maps):
     # Dead parameters (e.g. MobileNetV3's conv_head) would sit in every checkpoint and leave
     # DistributedDataParallel with gradients it never averages.
-    cfg = small_config()
+    cfg = small_config(encoder_attention_maps=attention_maps)
     encoder = FrameEncoder(cfg).train()
     encoder(torch.rand(2, 3, cfg.input_height, cfg.input_width)).sum().backward()
     unused = [name for name, p in encoder.named_parameters() if p.grad is None]
@@ -72,3 +73,24 @@ def test_only_flatten_pooling_keeps_the_layout_of_the_frame(pool, layout_matters
 def test_an_unknown_pooling_is_refused():
     with pytest.raises(ConfigError, match="encoder_pool"):
         small_config(encoder_pool="max")
+
+
+def test_attention_pooling_reads_the_stride_16_map():
+    cfg = small_config(encoder_attention_maps=4, encoder_attention_channels=8)
+    torch.manual_seed(0)
+    encoder = FrameEncoder(cfg).eval()
+    images = torch.rand(1, 3, cfg.input_height, cfg.input_width)
+    fmap, (mid,) = encoder.backbone.forward_intermediates(images, indices=[encoder.attention_stage])
+    assert mid.shape[-2:] == (-(-cfg.input_height // 16), -(-cfg.input_width // 16))
+    # The same final map twice, with two different stride-16 maps: only attention pooling sees them.
+    encoder.backbone.forward_intermediates = lambda images, indices: (fmap.expand(2, -1, -1, -1),
+                                                                     [torch.cat([mid, mid.flip(-1)])])
+    with torch.no_grad():
+        out = encoder(torch.zeros(2, 3, cfg.input_height, cfg.input_width))
+    assert out.shape == (2, cfg.d_model)
+    assert not torch.allclose(out[0], out[1], atol=1e-5)
+
+
+def test_a_negative_number_of_attention_maps_is_refused():
+    with pytest.raises(ConfigError, match="encoder_attention_maps"):
+        small_config(encoder_attention_maps=-1)

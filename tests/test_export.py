@@ -2,8 +2,8 @@
 fresh inputs, the manifest carries the facts, and bundles are written atomically and verified.
 
 Small models (support.small_config: k=4, K=8, 64x48) exported once per session: a random-init
-one-hand model, a briefly trained two-hand model (dynamo exporter, so both exporters are
-covered), and a model without a hand-type head.
+one-hand model, a briefly trained two-hand model with attention pooling in its encoder (dynamo
+exporter, so both exporters are covered), and a model without a hand-type head.
 """
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ def one_hand(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def two_hands(tmp_path_factory):
-    model = briefly_trained(export_config(num_hands=2))
+    model = briefly_trained(export_config(num_hands=2, encoder_attention_maps=4))
     return export_model(model, tmp_path_factory.mktemp("export") / "two_hands", exporter="dynamo")
 
 

@@ -16,6 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from fhtp.models.backbone import stage_at_stride
 from fhtp.models.config import ConfigError
 from fhtp.models.network import FHTP
 
@@ -32,14 +33,14 @@ class JointHeatmapHead(nn.Module):
 
     def __init__(self, model: FHTP):
         super().__init__()
-        backbone = model.encoder.backbone
-        taps = [info for info in getattr(backbone, "feature_info", []) if info["reduction"] == STRIDE]
-        if not taps:
+        stage = stage_at_stride(model.encoder.backbone, STRIDE)
+        if stage is None:
             raise ConfigError(f"training setting heatmap_weight: backbone {model.cfg.backbone} has no stage at "
                               f"stride {STRIDE} for the heatmap head; set heatmap_weight=0")
-        self.tap = taps[-1]["module"]
+        tap = stage[1]
+        self.tap = tap["module"]
         self.num_joints = model.cfg.num_joints
-        self.net = nn.Sequential(nn.Conv2d(taps[-1]["num_chs"], WIDTH, 3, padding=1), nn.BatchNorm2d(WIDTH),
+        self.net = nn.Sequential(nn.Conv2d(tap["num_chs"], WIDTH, 3, padding=1), nn.BatchNorm2d(WIDTH),
                                  nn.ReLU(), nn.Conv2d(WIDTH, self.num_joints, 1))
         self._captured: torch.Tensor | None = None
         self._handle = None

@@ -65,3 +65,9 @@ def test_the_ablation_trains_each_setting_and_writes_its_table(tmp_path_factory,
     table = (tmp_path / "ablation.md").read_text(encoding="utf-8")
     assert "1 single-frame + 1 clip epochs, lr 0.002" in table.splitlines()[0]
     assert any(line.startswith("| FHTP: hand-type text embedding") for line in table.splitlines())
+    # Each run keeps its full test report, and the table breaks action accuracy down per action.
+    metrics = json.loads((tmp_path / "runs" / "text-seed0" / "eval-test" / "metrics.json").read_text(encoding="utf-8"))
+    assert set(report["per_action"]) == set(metrics["per_action"])
+    action, row = next(iter(metrics["per_action"].items()))
+    assert report["per_action"][action]["text"]["values"] == [row["action_video_acc"]]
+    assert "| action | none | text |" in table

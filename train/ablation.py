@@ -12,8 +12,10 @@ smaller input (--set input_width=96 --set input_height=54 --set pose_scale_px=20
 --set depth_scale=0.0005 keeps the pose parameterisation's units) and/or a benchmark of
 the ambiguous action pairs (fhtp-synth --actions ...); the table header records all of it.
 
-Every run writes its own run directory and result.json; an interrupted ablation started
-again with the same --out skips the runs already finished.
+Every run writes its own run directory, result.json and its full test report (eval-test/,
+as fhtp-eval --per-action writes it); an interrupted ablation started again with the same
+--out skips the runs already finished. ablation.md adds each action's accuracy per setting:
+pairs that only a hand type separates show there, not in the mean.
 """
 from __future__ import annotations
 
@@ -44,6 +46,7 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("text-no-pose", "FHTP without the pose cue F_P", {"hand_type_feature": "text", "global_cues": ["hand_feature", "object"]}),
     Setting("text-no-object", "FHTP without the object cue F_O", {"hand_type_feature": "text", "global_cues": ["hand_feature", "pose"]}),
 )
+REPORT_DIR = "eval-test"  # each run's full test report, as fhtp-eval writes it
 METRICS = ("action_video_acc", "hand_type_acc", "mepe_mm", "action_window_acc", "object_acc", "mepe_ra_mm")
 
 
@@ -64,7 +67,7 @@ def run_one(setting: Setting, seed: int, prepared, test_set, spec, base_override
 
     from fhtp.models.checkpoint import load_checkpoint
     from fhtp.train.data.dataset import collate_clips
-    from fhtp.train.evaluate import compute_report, predict
+    from fhtp.train.evaluate import compute_report, predict, write_report
     from fhtp.train.experiment import build_model, checkpoint_extra
     from fhtp.train.loop import BEST, fit
 
@@ -87,7 +90,8 @@ def run_one(setting: Setting, seed: int, prepared, test_set, spec, base_override
     loader = DataLoader(test_set, batch_size=tc.batch_size, shuffle=False, num_workers=tc.workers,
                         collate_fn=collate_clips)
     with torch.no_grad():
-        report = compute_report(predict(best.model, loader), best.labels)
+        report = compute_report(predict(best.model, loader), best.labels, per_action=True)
+    write_report(report, run_dir / REPORT_DIR, best.labels, extra={"checkpoint": str(run_dir / BEST), "split": "test"})
     rr = RunResult(setting=setting.key, seed=seed, best_epoch=result.best.get("epoch"), train_s=round(train_s, 1),
                    test=report.summary())
     done.write_text(json.dumps(asdict(rr), indent=2) + "\n", encoding="utf-8")
@@ -114,6 +118,23 @@ def summarise(results: list[RunResult]) -> list[dict]:
     return rows
 
 
+def per_action_rows(results: list[RunResult], out: Path) -> dict[str, dict[str, dict]]:
+    """{action: {setting: mean/std/values of its per-video accuracy over seeds}}, from each
+    run's test report (out/runs/<setting>-seed<seed>/eval-test/metrics.json); runs without
+    one are left out."""
+    values: dict[str, dict[str, list[float]]] = {}
+    for r in results:
+        path = out / "runs" / f"{r.setting}-seed{r.seed}" / REPORT_DIR / "metrics.json"
+        if not path.is_file():
+            continue
+        for action, row in (json.loads(path.read_text(encoding="utf-8")).get("per_action") or {}).items():
+            if row.get("action_video_acc") is not None:
+                values.setdefault(action, {}).setdefault(r.setting, []).append(row["action_video_acc"])
+    return {action: {key: {"mean": float(np.mean(v)), "std": float(np.std(v, ddof=1)) if len(v) > 1 else 0.0,
+                           "values": v} for key, v in by_setting.items()}
+            for action, by_setting in values.items()}
+
+
 def _pct(x):
     return "n/a" if x is None else f"{100 * x:.1f}%"
 
@@ -135,6 +156,18 @@ def table_markdown(rows: list[dict], header: str) -> str:
     for r in rows:
         lines.append(f"| {r['label']} | {_cell(r['action_video_acc'], 100, 1)} | {_cell(r['hand_type_acc'], 100, 1)} | "
                      f"{_cell(r['mepe_mm'], 1, 1)} | {_cell(r['action_window_acc'], 100, 1)} | {_cell(r['mepe_ra_mm'], 1, 1)} |")
+    return "\n".join(lines) + "\n"
+
+
+def per_action_markdown(per_action: dict[str, dict[str, dict]]) -> str:
+    """Actions as rows, the settings that have reports as columns; empty when none has."""
+    keys = [s.key for s in SETTINGS if any(s.key in row for row in per_action.values())]
+    if not keys:
+        return ""
+    lines = ["Action accuracy per video (%) on the test split, per action, mean ± std over seeds:", "",
+             "| action | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
+    for action, row in per_action.items():
+        lines.append(f"| {action} | " + " | ".join(_cell(row[k], 100, 0) if k in row else "–" for k in keys) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -201,9 +234,11 @@ def main(data_kind, root, out_dir, seeds, setting_keys, preset, overrides, epoch
     header = (f"Ablation (paper Table 3 shape) on `{root}` ({data_kind}), preset `{preset}`"
               f"{' with ' + ' '.join(overrides) if overrides else ''}: {tc.schedule_text()} per run, seeds {', '.join(map(str, seed_list))}; "
               f"test split (held-out subjects), mean ± std over seeds. Action accuracy is per video.")
-    (out / "ablation.md").write_text(table_markdown(rows, header), encoding="utf-8")
+    per_action = per_action_rows(results, out)
+    (out / "ablation.md").write_text(table_markdown(rows, header) + "\n" + per_action_markdown(per_action),
+                                     encoding="utf-8")
     (out / "ablation.json").write_text(json.dumps(
-        {"header": header, "rows": rows, "runs": [asdict(r) for r in results],
+        {"header": header, "rows": rows, "per_action": per_action, "runs": [asdict(r) for r in results],
          "train": tc.to_dict(), "model_overrides": list(overrides), "wall_min": (time.perf_counter() - t0) / 60},
         indent=2) + "\n", encoding="utf-8")
     click.echo(table_markdown(rows, header))

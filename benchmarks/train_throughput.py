@@ -51,9 +51,10 @@ class ThroughputRow:
     share_of_limit: float
 
 
-def matmul_limits_gflops(size: int = 2048, precisions: tuple[str, ...] = ("fp32", "bf16")) -> dict[str, float]:
+def matmul_limits_gflops(precisions: tuple[str, ...], size: int = 2048) -> dict[str, float]:
     """{precision: GFLOP/s} of the fastest size x size torch.mm (peak.py's torch kernels), for
-    each of precisions ("fp32", "bf16")."""
+    each of precisions ("fp32", "bf16"). No default: bf16 on a CPU without bf16 instructions
+    runs at about 1 GFLOP/s, so callers name only what they can time."""
     import numpy as np
 
     from .peak import _torch_kernels

@@ -266,6 +266,18 @@ def test_the_limit_keeps_the_faster_of_two_measurements_of_each_kernel():
     assert limits["fp32"]["gops"] == 150.0 and limits["int8_conv"]["gops"] == 900.0
 
 
+def test_a_cpu_without_bf16_times_no_torch_bf16_kernel_and_says_why(monkeypatch):
+    # There torch's bf16 matmul runs at about 1 GFLOP/s: timing it would stall the benchmark.
+    import fhtp.train.loop
+    from fhtp.benchmarks.peak import run_kernels
+
+    monkeypatch.setattr(fhtp.train.loop, "cpu_has_bf16", lambda: False)
+    run = run_kernels([1], quick=True, log=lambda line: None)
+    kernels = {r.kernel for r in run.results}
+    assert "torch_mm" in kernels and not any(k.startswith("torch") and "bf16" in k for k in kernels)
+    assert any(note.startswith("torch bf16 matmul: this CPU has no bfloat16") for note in run.skipped)
+
+
 # ---------------------------------------------------------------------- engines side by side
 def test_an_unknown_engine_is_one_line_naming_the_option(tmp_path, bundle):
     result = CliRunner().invoke(main, ["--model", str(bundle), "--out", str(tmp_path), "--engines", "ort,tensorrt"])

@@ -32,7 +32,13 @@ def test_the_table_has_the_papers_columns_and_no_hand_type_for_htt():
     assert lines[0] == "header"
     assert "action acc. (%)" in lines[2] and "hand-type acc. (%)" in lines[2] and "MEPE (mm)" in lines[2]
     htt = next(line for line in lines if line.startswith("| HTT"))
-    assert htt.split("|")[2].strip() == "50.0 ± 0.0" and htt.split("|")[3].strip() == "–"
+    assert htt.split("|")[2].strip() == "50.0" and htt.split("|")[3].strip() == "–"  # one seed: no ± to show
+
+
+def test_the_table_shows_a_spread_only_over_several_seeds():
+    table = table_markdown(summarise([result("text", 0, 0.75, 0.5, 10.0), result("text", 1, 0.85, 0.5, 12.0)]), "h")
+    fhtp = next(line for line in table.splitlines() if line.startswith("| FHTP"))
+    assert fhtp.split("|")[2].strip() == "80.0 ± 7.1"
 
 
 def test_every_setting_changes_the_model_config():

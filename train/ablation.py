@@ -146,6 +146,8 @@ def _mm(x):
 def _cell(stat: dict, scale: float, digits: int) -> str:
     if stat["mean"] is None:
         return "–"
+    if len(stat["values"]) < 2:  # one seed has no spread to show; "± 0.0" would claim one
+        return f"{scale * stat['mean']:.{digits}f}"
     return f"{scale * stat['mean']:.{digits}f} ± {scale * stat['std']:.{digits}f}"
 
 

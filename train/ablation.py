@@ -71,7 +71,7 @@ def run_one(setting: Setting, seed: int, prepared, test_set, spec, base_override
     from fhtp.train.experiment import build_model, checkpoint_extra
     from fhtp.train.loop import BEST, fit
 
-    run_dir = out / "runs" / f"{setting.key}-seed{seed}"
+    run_dir = run_dir_of(out, setting.key, seed)
     done = run_dir / "result.json"
     if done.is_file():
         log(f"{setting.key} seed {seed}: done before, reusing {done}")
@@ -100,6 +100,18 @@ def run_one(setting: Setting, seed: int, prepared, test_set, spec, base_override
     return rr
 
 
+def run_dir_of(out: Path, setting_key: str, seed: int) -> Path:
+    """Where one (setting, seed) run keeps its checkpoints, result.json and test report."""
+    return out / "runs" / f"{setting_key}-seed{seed}"
+
+
+def seed_stat(values: list[float]) -> dict:
+    """mean, sample std (0.0 for one value) and the values over seeds; None for no values."""
+    return {"mean": float(np.mean(values)) if values else None,
+            "std": float(np.std(values, ddof=1)) if len(values) > 1 else (0.0 if values else None),
+            "values": values}
+
+
 def summarise(results: list[RunResult]) -> list[dict]:
     """One row per setting (in SETTINGS order): mean and sample std over seeds of each metric."""
     rows = []
@@ -111,9 +123,7 @@ def summarise(results: list[RunResult]) -> list[dict]:
                "train_min_mean": float(np.mean([r.train_s for r in runs])) / 60}
         for m in METRICS:
             values = [r.test[m] for r in runs if r.test.get(m) is not None]
-            row[m] = {"mean": float(np.mean(values)) if values else None,
-                      "std": float(np.std(values, ddof=1)) if len(values) > 1 else (0.0 if values else None),
-                      "values": values}
+            row[m] = seed_stat(values)
         rows.append(row)
     return rows
 
@@ -124,15 +134,13 @@ def per_action_rows(results: list[RunResult], out: Path) -> dict[str, dict[str, 
     one are left out."""
     values: dict[str, dict[str, list[float]]] = {}
     for r in results:
-        path = out / "runs" / f"{r.setting}-seed{r.seed}" / REPORT_DIR / "metrics.json"
+        path = run_dir_of(out, r.setting, r.seed) / REPORT_DIR / "metrics.json"
         if not path.is_file():
             continue
         for action, row in (json.loads(path.read_text(encoding="utf-8")).get("per_action") or {}).items():
             if row.get("action_video_acc") is not None:
                 values.setdefault(action, {}).setdefault(r.setting, []).append(row["action_video_acc"])
-    return {action: {key: {"mean": float(np.mean(v)), "std": float(np.std(v, ddof=1)) if len(v) > 1 else 0.0,
-                           "values": v} for key, v in by_setting.items()}
-            for action, by_setting in values.items()}
+    return {action: {key: seed_stat(v) for key, v in by_setting.items()} for action, by_setting in values.items()}
 
 
 def _pct(x):

@@ -205,6 +205,41 @@ def test_the_cache_returns_the_decoded_frames(fpha_tree, tmp_path):
     assert len(list((tmp_path / "cache" / "64x36").glob("*.npy"))) == len(again.records)
 
 
+def test_reading_from_the_cache_keeps_no_file_open(fpha_tree, tmp_path):
+    """Every sequence of a dataset read through the cache, again and again: the open file
+    descriptors stay as they were (a memory map per cache file would hold one each, and a
+    large dataset would run into the process's limit)."""
+    fds = Path("/proc/self/fd")
+    if not fds.is_dir():
+        pytest.skip("needs /proc/self/fd")
+    ds = open_dataset("synth", fpha_tree, "train", small_cfg(), training=True, cache_dir=tmp_path / "cache")
+    ds.warm_cache()
+    before = len(list(fds.iterdir()))
+    for _ in range(2):
+        for i in range(len(ds)):
+            ds[i]
+    assert len(list(fds.iterdir())) == before
+
+
+def test_a_damaged_cache_file_is_named(fpha_tree, tmp_path):
+    cfg = small_cfg()
+    ds = open_dataset("synth", fpha_tree, "test", cfg, training=False, cache_dir=tmp_path / "cache")
+    ds.warm_cache()
+    first = ds.source.cache_path(ds.records[0])
+    frames = np.load(first)
+    np.save(first, frames[:, :, :-1])  # another input size's width
+    fresh = open_dataset("synth", fpha_tree, "test", cfg, training=False, cache_dir=tmp_path / "cache")
+    with pytest.raises(DataError, match=rf"{first.name}: cache file has shape .* expected .*; delete it"):
+        fresh[0]
+    with open(first, "r+b") as f:  # the right header, and only the first frame after it
+        np.save(f, frames)
+        f.truncate(f.tell() - (len(frames) - 1) * frames[0].nbytes)
+    fresh = open_dataset("synth", fpha_tree, "test", cfg, training=False, cache_dir=tmp_path / "cache")
+    last_window = max(i for i, (seq, _) in enumerate(fresh.windows) if seq == 0)
+    with pytest.raises(DataError, match=rf"{first.name}: cache file ends before frame \d+; delete it"):
+        fresh[last_window]
+
+
 def test_a_config_with_the_wrong_number_of_hands_is_refused(h2o_tree):
     with pytest.raises(DataError, match="has 2 hand\\(s\\) but the config has num_hands=1"):
         open_dataset("synth", h2o_tree, "train", small_cfg(num_hands=1), training=True)

@@ -63,10 +63,9 @@ def run_one(setting: Setting, seed: int, prepared, test_set, spec, base_override
             log) -> RunResult:
     """Train one (setting, seed) and evaluate its best checkpoint on the test split."""
     import torch
-    from torch.utils.data import DataLoader
 
     from fhtp.models.checkpoint import load_checkpoint
-    from fhtp.train.data.dataset import collate_clips
+    from fhtp.train.data.dataset import clip_loader
     from fhtp.train.evaluate import compute_report, predict, write_report
     from fhtp.train.experiment import build_model, checkpoint_extra
     from fhtp.train.loop import BEST, fit
@@ -87,8 +86,7 @@ def run_one(setting: Setting, seed: int, prepared, test_set, spec, base_override
                  log=lambda line: log(f"  [{setting.key} s{seed}] {line}"))
     train_s = time.perf_counter() - t0 if not resume else result.elapsed_s
     best = load_checkpoint(run_dir / BEST)
-    loader = DataLoader(test_set, batch_size=tc.batch_size, shuffle=False, num_workers=tc.workers,
-                        collate_fn=collate_clips)
+    loader = clip_loader(test_set, batch_size=tc.batch_size, workers=tc.workers)
     with torch.no_grad():
         report = compute_report(predict(best.model, loader), best.labels, per_action=True)
     write_report(report, run_dir / REPORT_DIR, best.labels, extra={"checkpoint": str(run_dir / BEST), "split": "test"})

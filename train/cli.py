@@ -202,7 +202,6 @@ def evaluate_checkpoint(checkpoint, data_kind: str, root: str, split: str = "tes
                         per_action: bool = False, batch_size: int = 4, workers: int = 0, cache_dir=None,
                         hand_type_labels=None, device: str = "cpu", amp: bool = False):
     """Load, check against the data, predict, report. Returns (EvalReport, written paths)."""
-    from torch.utils.data import DataLoader
 
     from fhtp.models.checkpoint import CheckpointError, load_checkpoint
 
@@ -210,7 +209,7 @@ def evaluate_checkpoint(checkpoint, data_kind: str, root: str, split: str = "tes
     from .experiment import DataSpec, data_facts, open_split
 
     ckpt = load_checkpoint(checkpoint)  # refuses pickles and mis-shaped weights with one line
-    from .data.dataset import collate_clips, describe_dataset
+    from .data.dataset import clip_loader, describe_dataset
 
     cfg = ckpt.config
     info = describe_dataset(data_kind, root, ckpt.taxonomy)
@@ -224,7 +223,7 @@ def evaluate_checkpoint(checkpoint, data_kind: str, root: str, split: str = "tes
     dataset = open_split(spec, split, cfg, ckpt.taxonomy, training=False)
     ctx_device = _device(device).device
     model = ckpt.model.to(ctx_device)
-    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers, collate_fn=collate_clips)
+    loader = clip_loader(dataset, batch_size=batch_size, workers=workers)
     report = compute_report(predict(model, loader, ctx_device, amp), ckpt.labels, per_action=per_action)
     out = Path(out_dir) if out_dir else Path(checkpoint).resolve().parent / f"eval-{split}"
     paths = write_report(report, out, ckpt.labels, extra={"checkpoint": str(checkpoint), "data": data_kind,

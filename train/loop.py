@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Callable
 
 import torch
-from torch.utils.data import DataLoader, Dataset, DistributedSampler
+from torch.utils.data import Dataset, DistributedSampler
 
 from fhtp.models.checkpoint import Labels, load_state_checked, save_checkpoint
 from fhtp.models.network import FHTP
@@ -188,12 +188,6 @@ def amp_available(device: torch.device, log: Callable[[str], None] = print) -> b
     return False
 
 
-def _default_collate():
-    from .data.dataset import collate_clips
-
-    return collate_clips
-
-
 def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: TrainConfig, run_dir: str | Path, *,
         labels: Labels, taxonomy: Taxonomy, run_info: dict | None = None, extra: dict | None = None,
         ctx: D.DistContext = D.DistContext(), resume: bool = False, collate_fn: Callable | None = None,
@@ -208,9 +202,10 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
     (last.safetensors keeps the raw weights the optimizer continues from).
     """
     train_cfg.validate()
+    from .data.dataset import clip_loader
+
     cfg = model.cfg
     run_dir = Path(run_dir)
-    collate_fn = collate_fn or _default_collate()
     log = log or (lambda line: print(line, flush=True))
     say = log if ctx.is_main else (lambda line: None)
     device = ctx.device
@@ -235,15 +230,15 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
                                  seed=train_cfg.seed, drop_last=False)
     # No persistent workers: a worker holds its own copy of the dataset, so set_epoch (the
     # epoch's random windows and augmentation) only reaches workers started after it.
-    loader = DataLoader(train_set, batch_size=train_cfg.batch_size, sampler=sampler, num_workers=train_cfg.workers,
-                        collate_fn=collate_fn, drop_last=len(sampler) > train_cfg.batch_size,
-                        pin_memory=device.type == "cuda")
+    loader = clip_loader(train_set, batch_size=train_cfg.batch_size, sampler=sampler, workers=train_cfg.workers,
+                         collate_fn=collate_fn, drop_last=len(sampler) > train_cfg.batch_size,
+                         pin_memory=device.type == "cuda")
     # Validation: None when the data has no validation split; only rank 0 validates.
     has_val = val_set is not None
     val_loader = None
     if has_val and ctx.is_main:
-        val_loader = DataLoader(val_set, batch_size=train_cfg.batch_size, shuffle=False, num_workers=train_cfg.workers,
-                                collate_fn=collate_fn)
+        val_loader = clip_loader(val_set, batch_size=train_cfg.batch_size, workers=train_cfg.workers,
+                                 collate_fn=collate_fn)
 
     # One (stage, loader) per epoch: the single-frame stage's epochs first, then the clips'.
     stages = [("clips", loader)] * train_cfg.epochs
@@ -253,9 +248,9 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
         frame_set = train_set.single_frames()
         frame_sampler = DistributedSampler(frame_set, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True,
                                            seed=train_cfg.seed, drop_last=False)
-        frame_loader = DataLoader(frame_set, batch_size=train_cfg.frame_batch_size, sampler=frame_sampler,
-                                  num_workers=train_cfg.workers, collate_fn=collate_fn,
-                                  drop_last=len(frame_sampler) > train_cfg.frame_batch_size)
+        frame_loader = clip_loader(frame_set, batch_size=train_cfg.frame_batch_size, sampler=frame_sampler,
+                                   workers=train_cfg.workers, collate_fn=collate_fn,
+                                   drop_last=len(frame_sampler) > train_cfg.frame_batch_size)
         stages[:train_cfg.frame_epochs] = [("frames", frame_loader)] * train_cfg.frame_epochs
     heatmap = JointHeatmapHead(model).to(device) if train_cfg.heatmap_weight > 0 else None
     optimizer, scheduler = build_optimizer(model, train_cfg, steps_per_epoch=[len(stage_loader) for _, stage_loader in stages],

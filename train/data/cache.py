@@ -3,10 +3,14 @@
 Without a cache every clip decodes its K frames from the dataset's images and resizes
 them. With `cache_dir`, the first use of a sequence decodes all its frames once, resizes
 them to the input size and stores them as one uint8 array (T, H, W, 3) RGB in
-`<cache_dir>/<W>x<H>/<key>.npy`; later clips read their frames from it memory-mapped.
+`<cache_dir>/<W>x<H>/<key>.npy`; later clips read their frames from it.
 The key hashes the frame paths and the first and last files' sizes and mtimes, so a
-changed dataset is decoded again. Files are written to a temporary name and renamed,
-so parallel workers never read half a file.
+changed dataset is decoded again (by a later run: a FrameSource hashes each record once, and
+remembers where each cache file's frames start). Files are written to a temporary name and
+renamed, so parallel workers never read half a file.
+
+Frames are read with one positioned read each, after the file's .npy header has been checked
+once: no memory map (each would hold a file descriptor), no header parsing per frame.
 """
 from __future__ import annotations
 
@@ -37,7 +41,11 @@ class FrameSource:
     def __init__(self, size: tuple[int, int], cache_dir: str | Path | None = None):
         self.size = (int(size[0]), int(size[1]))
         self.cache_dir = Path(cache_dir) / f"{self.size[0]}x{self.size[1]}" if cache_dir is not None else None
-        self._open: dict[str, np.ndarray] = {}
+        # Per record its cache path, per cache file where its frames start. The single-frame
+        # stage reads one frame at a time in random order: hashing a record's ~160 paths and
+        # opening a memory map for every frame cost about as much as the augmentation.
+        self._paths: dict[int, tuple[SequenceRecord, Path]] = {}
+        self._data_offset: dict[Path, int] = {}
 
     def key(self, rec: SequenceRecord) -> str:
         h = hashlib.sha1()
@@ -52,7 +60,12 @@ class FrameSource:
         return h.hexdigest()[:24]
 
     def cache_path(self, rec: SequenceRecord) -> Path | None:
-        return None if self.cache_dir is None else self.cache_dir / f"{self.key(rec)}.npy"
+        if self.cache_dir is None:
+            return None
+        known = self._paths.get(id(rec))
+        if known is None or known[0] is not rec:  # the record is held, so its id is not reused
+            known = self._paths[id(rec)] = (rec, self.cache_dir / f"{self.key(rec)}.npy")
+        return known[1]
 
     def ensure(self, rec: SequenceRecord) -> Path | None:
         """Build the sequence's cache file if it is missing; return its path (None without a cache)."""
@@ -71,16 +84,34 @@ class FrameSource:
 
     def frames(self, rec: SequenceRecord, positions: np.ndarray) -> np.ndarray:
         """(n, H, W, 3) uint8 RGB for frame positions (all >= 0) of rec."""
-        path = self.ensure(rec)
+        path = self.cache_path(rec)
         if path is None:
             return np.stack([decode_resized(rec.frame_paths[i], self.size) for i in positions]) if len(positions) else \
                 np.zeros((0, self.size[1], self.size[0], 3), np.uint8)
-        arr = self._open.get(str(path))
-        if arr is None:
-            arr = np.load(path, mmap_mode="r")
-            if arr.shape != (rec.num_frames, self.size[1], self.size[0], 3):
-                raise DataError(f"{path}: cache file has shape {arr.shape}, expected {(rec.num_frames, self.size[1], self.size[0], 3)}; delete it")
-            if len(self._open) > 64:
-                self._open.clear()
-            self._open[str(path)] = arr
-        return np.ascontiguousarray(arr[np.asarray(positions)])
+        W, H = self.size
+        offset = self._data_offset.get(path)
+        if offset is None:
+            self.ensure(rec)
+            offset = self._data_offset[path] = self._check_header(path, (rec.num_frames, H, W, 3))
+        out = np.empty((len(positions), H, W, 3), np.uint8)
+        frame_bytes = H * W * 3
+        with open(path, "rb", buffering=0) as f:
+            for j, i in enumerate(positions):
+                f.seek(offset + int(i) * frame_bytes)
+                if f.readinto(out[j]) != frame_bytes:
+                    raise DataError(f"{path}: cache file ends before frame {int(i)}; delete it")
+        return out
+
+    @staticmethod
+    def _check_header(path: Path, shape: tuple[int, ...]) -> int:
+        """Where the frames start in the cache file; its header must say uint8, C order, `shape`."""
+        with open(path, "rb") as f:
+            try:
+                version = np.lib.format.read_magic(f)
+                read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+                found, fortran, dtype = read(f)
+            except ValueError as e:
+                raise DataError(f"{path}: not a cache file ({e}); delete it") from None
+            if tuple(found) != shape or fortran or dtype != np.uint8:
+                raise DataError(f"{path}: cache file has shape {tuple(found)} ({dtype}), expected {shape} (uint8); delete it")
+            return f.tell()

@@ -17,11 +17,11 @@ def measure(data: str, root: str, preset: str = "tiny", workers: int = 2, items:
             training: bool = True) -> dict:
     """Frames/s of decoding clips (a) from the dataset's image files, (b) building the cache,
     (c) from the warm cache; each through a DataLoader with `workers` processes."""
-    from torch.utils.data import DataLoader, Subset
+    from torch.utils.data import Subset
 
     from fhtp.models.config import preset_config
 
-    from .dataset import collate_clips, describe_dataset, open_dataset
+    from .dataset import clip_loader, describe_dataset, open_dataset
 
     info = describe_dataset(data, root)
     cfg = preset_config(preset, num_hands=info.num_hands, num_actions=len(info.labels.actions),
@@ -32,7 +32,7 @@ def measure(data: str, root: str, preset: str = "tiny", workers: int = 2, items:
         def run(cache_dir, label):
             ds = open_dataset(data, root, "train", cfg, training=training, cache_dir=cache_dir)
             sub = Subset(ds, list(range(min(items, len(ds)))))
-            loader = DataLoader(sub, batch_size=batch_size, num_workers=workers, collate_fn=collate_clips)
+            loader = clip_loader(sub, batch_size=batch_size, workers=workers)
             t0 = time.perf_counter()
             frames = 0
             for batch in loader:

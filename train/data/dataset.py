@@ -2,7 +2,7 @@
 
     ds = open_dataset("fpha" | "h2o" | "synth", root, "train" | "val" | "test" | "trainval", cfg,
                       training=True, cache_dir=None, seed=0, taxonomy=None, hand_type_labels=None)
-    loader = DataLoader(ds, batch_size=4, shuffle=True, collate_fn=collate_clips, num_workers=2)
+    loader = clip_loader(ds, batch_size=4, workers=2, shuffle=True)  # a DataLoader with collate_clips
     for epoch in ...: ds.set_epoch(epoch); for batch in loader: ...
 
 `ds[i]` is one clip of K = cfg.clip_length frames taken every cfg.spacing-th frame:
@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
+from torch.utils.data import DataLoader, Dataset
 
 from fhtp.models.checkpoint import Labels
 from fhtp.models.config import FHTPConfig
@@ -263,3 +263,20 @@ def collate_clips(items: list[dict]) -> dict:
         else:
             out[key] = torch.stack([it[key] for it in items])
     return out
+
+
+def clip_loader(dataset: Dataset, *, batch_size: int, workers: int, shuffle: bool = False, sampler=None,
+                drop_last: bool = False, collate_fn=None, pin_memory: bool = False) -> DataLoader:
+    """A DataLoader of clip batches (collate_clips unless collate_fn): every loader of the
+    project is built here. Its worker processes run OpenCV on one thread: with its default
+    (a thread per core) the augmentation spent a third more CPU for the same frames, taken
+    from the training step's threads on a small machine."""
+    return DataLoader(dataset, batch_size=batch_size, shuffle=shuffle, sampler=sampler, num_workers=workers,
+                      collate_fn=collate_fn or collate_clips, drop_last=drop_last, pin_memory=pin_memory,
+                      worker_init_fn=_opencv_on_one_thread if workers else None)
+
+
+def _opencv_on_one_thread(worker_id: int) -> None:
+    import cv2
+
+    cv2.setNumThreads(1)

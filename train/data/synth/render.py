@@ -273,9 +273,9 @@ class SequenceRenderer:
 
     def _draw_cylinder(self, img, f, part: Part, c, axis, r, hh, cam_w):
         n = 16
-        e1 = np.cross(axis, [0.0, 0.0, 1.0] if abs(axis[2]) < 0.9 else [1.0, 0.0, 0.0])
+        e1 = _cross(axis, (0.0, 0.0, 1.0) if abs(axis[2]) < 0.9 else (1.0, 0.0, 0.0))
         e1 /= np.linalg.norm(e1)
-        e2 = np.cross(axis, e1)
+        e2 = _cross(axis, e1)
         th = np.linspace(0, 2 * np.pi, n, endpoint=False)
         ring = np.cos(th)[:, None] * e1 + np.sin(th)[:, None] * e2  # (n, 3) normals
         bot = c - hh * axis + r * ring
@@ -478,7 +478,7 @@ class SequenceRenderer:
         for g, fi, gi in FINGER_GROUPS:
             gl = list(g)
             bone_dir = j_w[gl[-1]] - j_w[gl[0]]
-            side = np.cross(bone_dir, view_dir)
+            side = _cross(bone_dir, view_dir)
             side = side / (np.linalg.norm(side) + 1e-9)
             col = self.shade(skin, view_dir * 0.7 + side * (0.5 if side @ L > 0 else -0.5))
             rads = rad_px[gl] * (1.25 if fi == 0 and gi == 0 else 1.0)
@@ -623,6 +623,14 @@ def _joint_radii(radii: np.ndarray) -> np.ndarray:
         r[1 + 4 * fi] = radii[fi, 0] * 1.08
         r[2 + 4 * fi:5 + 4 * fi] = radii[fi]
     return r
+
+
+def _cross(a, b) -> np.ndarray:
+    """The cross product of two 3-vectors: the same arithmetic as np.cross (so the same
+    bytes), without its axis handling, which cost about a tenth of the renderer's time."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def _fix(uv: np.ndarray) -> np.ndarray:

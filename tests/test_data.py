@@ -14,7 +14,8 @@ from data_fixtures import FPHA_ARGS, H2O_ARGS, copy_tree, make_tree, small_cfg
 from fhtp.models.checkpoint import Labels
 from fhtp.models.taxonomy import load_taxonomy
 from fhtp.train.data.augment import AugmentConfig
-from fhtp.train.data.dataset import ClipDataset, DatasetInfo, collate_clips, describe_dataset, open_dataset, project
+from fhtp.train.data.dataset import (ClipDataset, DatasetInfo, clip_loader, collate_clips, describe_dataset, open_dataset,
+                                     project)
 from fhtp.train.data.sequences import DataError, SequenceRecord
 
 KEYS = {"frames": torch.uint8, "valid": torch.bool, "intrinsics": torch.float32, "joints2d": torch.float32,
@@ -238,6 +239,28 @@ def test_a_damaged_cache_file_is_named(fpha_tree, tmp_path):
     last_window = max(i for i, (seq, _) in enumerate(fresh.windows) if seq == 0)
     with pytest.raises(DataError, match=rf"{first.name}: cache file ends before frame \d+; delete it"):
         fresh[last_window]
+
+
+class _OpenCVThreads(torch.utils.data.Dataset):
+    def __len__(self):
+        return 2
+
+    def __getitem__(self, i):
+        return {"threads": torch.tensor(cv2.getNumThreads())}
+
+
+def test_loader_workers_run_opencv_on_one_thread():
+    """A worker's augmentation must not start a thread per core beside the training step's.
+    The parent has a running pool of 4 threads first: a forked worker that reconfigured it
+    would hang."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(4)
+    cv2.resize(np.zeros((1080, 1920, 3), np.uint8), (960, 540))
+    try:
+        batch = next(iter(clip_loader(_OpenCVThreads(), batch_size=2, workers=1)))
+    finally:
+        cv2.setNumThreads(before)
+    assert batch["threads"].tolist() == [1, 1]
 
 
 def test_a_config_with_the_wrong_number_of_hands_is_refused(h2o_tree):

@@ -268,15 +268,23 @@ def collate_clips(items: list[dict]) -> dict:
 def clip_loader(dataset: Dataset, *, batch_size: int, workers: int, shuffle: bool = False, sampler=None,
                 drop_last: bool = False, collate_fn=None, pin_memory: bool = False) -> DataLoader:
     """A DataLoader of clip batches (collate_clips unless collate_fn): every loader of the
-    project is built here. Its worker processes run OpenCV on one thread: with its default
-    (a thread per core) the augmentation spent a third more CPU for the same frames, taken
-    from the training step's threads on a small machine."""
+    project is built here. It sets OpenCV to one thread in this process, which its worker
+    processes inherit: with OpenCV's default (a thread per core) the augmentation spent a
+    third more CPU for the same frames, taken from the training step's threads on a small
+    machine. The setting is made here, not in the forked workers: a forked child that
+    reconfigures a thread pool its parent had started waits forever for threads it does
+    not have."""
+    import cv2
+
+    cv2.setNumThreads(1)
     return DataLoader(dataset, batch_size=batch_size, shuffle=shuffle, sampler=sampler, num_workers=workers,
                       collate_fn=collate_fn or collate_clips, drop_last=drop_last, pin_memory=pin_memory,
                       worker_init_fn=_opencv_on_one_thread if workers else None)
 
 
 def _opencv_on_one_thread(worker_id: int) -> None:
+    """For workers that start fresh (spawn) rather than forked with the setting."""
     import cv2
 
-    cv2.setNumThreads(1)
+    if cv2.getNumThreads() != 1:
+        cv2.setNumThreads(1)

@@ -31,13 +31,14 @@ demo:
 	$(DEMO_VENV)/bin/python -m pip install -q .
 	$(DEMO_VENV)/bin/fhtp-run --out runs/demo --video runs/demo/demo.mp4 --overwrite
 
-# `make demo-model`: rebuild the shipped demo model and sample clip exactly, then the figures
+# `make demo-model`: rebuild the demo model (its recipe and seed) and the sample clip, then the figures
 # in docs/ (learning curves, a contact sheet of the demo clip with predictions drawn).
 # The benchmark's 6 subjects (test 5-6, validation 4) plus 6 extra training subjects.
-# On 2 quiet cores of the previous rounds' Intel machine generation ~10 min and training
-# ~63 min (estimated), on this round's AMD machine ~14 and ~80 (the tiny preset's 8 epochs at
-# 256x144: 4 on single frames, 4 on clips; channels-last and two threads as the shipped model
-# was made; on cores shared with other jobs pass THREADS=1, which is faster there), export ~1 min.
+# Measured on 2 quiet cores of an AMD EPYC without AVX-512: 81.5 min in all, generation 10.0 min,
+# training 70.7 min (the tiny preset's 8 epochs at 256x144: 4 on single frames, 4 on clips;
+# channels-last and two threads; on cores shared with other jobs pass THREADS=1, which is
+# faster there), export, clip and figures 0.8 min. The shipped model came from the same
+# recipe and seed but is not bit-identical (its first epochs ran on one thread): see README.
 THREADS ?= 2
 DEMO_DATA ?= runs/demo-data
 DEMO_RUN ?= runs/demo-model

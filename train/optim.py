@@ -113,7 +113,7 @@ class TrainConfig:
 # barely moves a random-init network in the time it has) with a short warm-up and one
 # cosine decay over both stages, an EMA of the weights, the training-only heatmap head
 # (fhtp.train.heatmap), batch 4 clips, one loader worker. 8 epochs (4 + 4) at the preset's
-# 256x144 take about 80 minutes on 2 quiet cores of an AMD machine without AVX-512 on the
+# 256x144 take about 71 minutes on 2 quiet cores of an AMD machine without AVX-512 on the
 # default tree with its 9 training subjects (the README's results). At 192x108 an epoch is
 # about 1.54x shorter, and the run ended behind on every test figure (action 76.7 vs 84.4 %,
 # hand type 77.3 vs 80.5 %, 2D 24.0 vs 22.3 px). lr 2e-3, not 1e-3: the model underfits, and

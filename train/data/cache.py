@@ -62,8 +62,8 @@ class FrameSource:
     def cache_path(self, rec: SequenceRecord) -> Path | None:
         if self.cache_dir is None:
             return None
-        known = self._paths.get(id(rec))
-        if known is None or known[0] is not rec:  # the record is held, so its id is not reused
+        known = self._paths.get(id(rec))  # the record is held beside its path, so its id is not reused
+        if known is None:
             known = self._paths[id(rec)] = (rec, self.cache_dir / f"{self.key(rec)}.npy")
         return known[1]
 

@@ -6,7 +6,7 @@ VENV ?= .venv
 TORCH_PIN ?= torch==2.14.1 torchvision==0.29.1
 PIP := $(VENV)/bin/python -m pip
 
-.PHONY: test venv clean demo demo-model h2o-model
+.PHONY: test venv clean demo demo-model demo-model-resume demo-bundle h2o-model
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -33,12 +33,10 @@ demo:
 
 # `make demo-model`: rebuild the demo model (its recipe and seed) and the sample clip, then the figures
 # in docs/ (learning curves, a contact sheet of the demo clip with predictions drawn).
-# The benchmark's 6 subjects (test 5-6, validation 4) plus 6 extra training subjects.
-# Measured on 2 quiet cores of an AMD EPYC without AVX-512: 81.5 min in all, generation 10.0 min,
-# training 70.7 min (the tiny preset's 8 epochs at 256x144: 4 on single frames, 4 on clips;
-# channels-last and two threads; on cores shared with other jobs pass THREADS=1, which is
-# faster there), export, clip and figures 0.8 min. The shipped model came from the same
-# recipe and seed but is not bit-identical (its first epochs ran on one thread): see README.
+# The benchmark's 6 subjects (test 5-6, validation 4) plus 6 extra training subjects, then the
+# tiny preset's recipe (fhtp.train.optim.TRAIN_PRESETS) with channels-last on two threads; on
+# cores shared with other jobs pass THREADS=1, which is faster there. Its measured time on each
+# machine and how the shipped model relates to a rebuild: README, "Results on the generated benchmark".
 THREADS ?= 2
 DEMO_DATA ?= runs/demo-data
 DEMO_RUN ?= runs/demo-model
@@ -48,6 +46,17 @@ demo-model: venv
 	rm -rf $(DEMO_RUN)
 	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(DEMO_DATA) --cache-dir $(DEMO_DATA)-cache \
 		--out $(DEMO_RUN) --seed 0 --channels-last --threads $(THREADS) --no-progress
+	$(MAKE) demo-bundle
+
+# `make demo-model-resume`: finish a `make demo-model` whose training was cut short (a session that
+# ended, Ctrl-C): fhtp-train continues from the run's last finished epoch (bit-exactly with the same
+# THREADS), then the same export, clip and figures. A run that has all its epochs is not trained again.
+demo-model-resume: venv
+	$(VENV)/bin/fhtp-train --resume --out $(DEMO_RUN) --threads $(THREADS) --no-progress
+	$(MAKE) demo-bundle
+
+# The steps after training: the bundle from the run's best checkpoint, the sample clip, the figures.
+demo-bundle: venv
 	$(VENV)/bin/fhtp-export $(DEMO_RUN)/best.safetensors --out runtime/demo/bundle --int8 --force
 	$(VENV)/bin/python -m fhtp.train.data.synth.video runtime/demo/sample.mp4 \
 		--actions open_juice_bottle,pour_juice_bottle,drink_soda_can --seed 1 --subject 1
@@ -57,8 +66,8 @@ demo-model: venv
 
 # `make h2o-model`: the two-hand model of the README's H2O results (not shipped as a bundle):
 # the H2O layout's 4 subjects (train 1-2, validation 3, test 4) plus 6 extra training subjects,
-# the tiny preset with the single-frame stage it was trained with (2 of 8 epochs, the preset's
-# before it became 4), its test evaluation (runs/h2o-model/eval-test) and an export to
+# the tiny preset with the schedule it was trained with (2 single-frame + 6 clip epochs, an earlier
+# version of the preset's), its test evaluation (runs/h2o-model/eval-test) and an export to
 # runs/h2o-bundle. One thread in the preset's NCHW layout: channels-last at one thread is MobileNetV3's
 # slowest float32 setting (133 vs 175 train frames/s, the README's train-throughput table).
 H2O_DATA ?= runs/h2o-data
@@ -68,7 +77,7 @@ h2o-model: venv
 		--workers 2 --overwrite
 	rm -rf $(H2O_RUN)
 	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(H2O_DATA) --cache-dir $(H2O_DATA)-cache \
-		--out $(H2O_RUN) --seed 0 --frame-epochs 2 --threads 1 --no-progress
+		--out $(H2O_RUN) --seed 0 --epochs 8 --frame-epochs 2 --threads 1 --no-progress
 	$(VENV)/bin/fhtp-eval $(H2O_RUN) --data synth --root $(H2O_DATA) --cache-dir $(H2O_DATA)-cache --split test \
 		--threads 1 --out $(H2O_RUN)/eval-test
 	$(VENV)/bin/fhtp-export $(H2O_RUN)/best.safetensors --out runs/h2o-bundle --int8 --force

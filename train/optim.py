@@ -112,25 +112,18 @@ class TrainConfig:
 # many hands per step instead of 4 clips' worth), then clips; a larger learning rate (3e-5
 # barely moves a random-init network in the time it has) with a short warm-up and one
 # cosine decay over both stages, an EMA of the weights, the training-only heatmap head
-# (fhtp.train.heatmap), batch 4 clips, one loader worker. 8 epochs (4 + 4) at the preset's
-# 256x144 take about 71 minutes on 2 quiet cores of an AMD machine without AVX-512 on the
-# default tree with its 9 training subjects (the README's results). At 192x108 an epoch is
-# about 1.54x shorter, and the run ended behind on every test figure (action 76.7 vs 84.4 %,
-# hand type 77.3 vs 80.5 %, 2D 24.0 vs 22.3 px). lr 2e-3, not 1e-3: the model underfits, and
-# the same run at 2e-3 ended better on every validation figure but the 2D error. Half the
-# epochs on single frames, not a quarter: the clip stage at a high learning rate gives back
-# pose it learned on single frames (validation 2D 29 -> 36-38 px at lr 3e-3), and with 4 + 4
-# the clips start at a lower learning rate; at 192x108 it ended ahead on every figure (validation: action 78.9 vs 74.4 %, hand type
-# 78.0 vs 74.3 %, 2D 26.6 vs 33.2 px, best epochs 6 and 8; test: MEPE-RA 27.6 vs 34.4 mm).
-# float32 NCHW: for MobileNetV3-small the whole training step measured 270 (NCHW) vs 276
-# (channels-last) vs 188 (bf16) train frames/s at 2 threads and 175 / 133 / 107 at one
-# (python -m fhtp.benchmarks.train_throughput): its depthwise convolutions gain nothing from
-# AMX. The paper presets' ResNet-18 is dense convolutions: channels-last + bf16 autocast runs
-# it on AMX-BF16, 2.4x float32 (101 vs 42 frames/s).
+# (fhtp.train.heatmap), batch 4 clips, one loader worker. 10 epochs, the first 6 on single
+# frames: the pose is learned there (the clip stage at a high learning rate gives part of it
+# back) and it still improved in the last single-frame epoch of the 4 + 4 split this replaced.
+# lr 2e-3, not 1e-3 or 3e-3; the 256x144 input (tiny.json), not 192x108; float32, because
+# MobileNetV3-small's depthwise convolutions gain nothing from bf16. The runs behind each
+# choice and their figures: README, "Results on the generated benchmark" and the
+# train-throughput table. The paper presets' ResNet-18 is dense convolutions, which
+# channels-last + bf16 autocast runs 2.2-2.4x faster than float32 where the CPU has bf16.
 TRAIN_PRESETS: dict[str, dict] = {
     "paper-fpha": {"channels_last": True, "amp": True},
     "paper-h2o": {"channels_last": True, "amp": True},
-    "tiny": {"epochs": 8, "frame_epochs": 4, "batch_size": 4, "workers": 1, "lr": 2e-3, "schedule": "cosine",
+    "tiny": {"epochs": 10, "frame_epochs": 6, "batch_size": 4, "workers": 1, "lr": 2e-3, "schedule": "cosine",
              "warmup_epochs": 0.25, "ema_decay": 0.998, "heatmap_weight": 0.1},
 }
 

@@ -119,7 +119,8 @@ class TrainConfig:
 # MobileNetV3-small's depthwise convolutions gain nothing from bf16. The runs behind each
 # choice and their figures: README, "Results on the generated benchmark" and the
 # train-throughput table. The paper presets' ResNet-18 is dense convolutions, which
-# channels-last + bf16 autocast runs 2.2-2.4x faster than float32 where the CPU has bf16.
+# channels-last + bf16 autocast runs more than twice as fast as float32 where the CPU has bf16
+# (the same table).
 TRAIN_PRESETS: dict[str, dict] = {
     "paper-fpha": {"channels_last": True, "amp": True},
     "paper-h2o": {"channels_last": True, "amp": True},

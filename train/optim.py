@@ -116,7 +116,8 @@ class TrainConfig:
 # frames: the pose is learned there (the clip stage at a high learning rate gives part of it
 # back) and it still improved in the last single-frame epoch of the 4 + 4 split this replaced.
 # lr 2e-3, not 1e-3 or 3e-3; the 256x144 input (tiny.json), not 192x108; float32, because
-# MobileNetV3-small's depthwise convolutions gain nothing from bf16. The runs behind each
+# MobileNetV3-small's depthwise convolutions gain nothing from bf16 (nor from channels-last);
+# validation every second epoch (a pass costs about 4 % of an epoch). The runs behind each
 # choice and their figures: README, "Results on the generated benchmark" and the
 # train-throughput table. The paper presets' ResNet-18 is dense convolutions, which
 # channels-last + bf16 autocast runs more than twice as fast as float32 where the CPU has bf16
@@ -125,7 +126,7 @@ TRAIN_PRESETS: dict[str, dict] = {
     "paper-fpha": {"channels_last": True, "amp": True},
     "paper-h2o": {"channels_last": True, "amp": True},
     "tiny": {"epochs": 10, "frame_epochs": 6, "batch_size": 4, "workers": 1, "lr": 2e-3, "schedule": "cosine",
-             "warmup_epochs": 0.25, "ema_decay": 0.998, "heatmap_weight": 0.1},
+             "warmup_epochs": 0.25, "ema_decay": 0.998, "heatmap_weight": 0.1, "val_every": 2},
 }
 
 

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Callable
 
+from fhtp.runtime.stats import usable_cores
+
 # The flags that select kernels: FP32 FMA width, the INT8 dot-product paths, BF16.
 KERNEL_FLAGS = ("avx2", "fma", "avx512f", "avx512bw", "avx512vl", "avx512_vnni", "avx_vnni", "avx512_bf16",
                 "avx512_fp16", "amx_tile", "amx_int8", "amx_bf16")
@@ -37,13 +39,6 @@ def load_average() -> tuple[float, float, float]:
         return tuple(round(x, 2) for x in os.getloadavg())  # type: ignore[return-value]
     except OSError:
         return (0.0, 0.0, 0.0)
-
-
-def usable_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:
-        return os.cpu_count() or 1
 
 
 def _version(dist: str) -> str | None:

@@ -1,5 +1,5 @@
 """Run statistics in constant memory: latency percentiles from a log-spaced histogram,
-resident memory and CPU time of the process."""
+resident memory and CPU time of the process, and the cores it may run on."""
 from __future__ import annotations
 
 import math
@@ -9,6 +9,15 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
 
 _MIN_MS, _MAX_MS, _BINS_PER_DECADE = 1e-3, 1e6, 200  # 1.2 % bin width, 1 us .. 17 min
 

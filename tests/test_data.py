@@ -206,6 +206,17 @@ def test_the_cache_returns_the_decoded_frames(fpha_tree, tmp_path):
     assert len(list((tmp_path / "cache" / "64x36").glob("*.npy"))) == len(again.records)
 
 
+def test_warming_the_cache_over_processes_builds_what_one_process_builds(fpha_tree, tmp_path):
+    cfg = small_cfg()
+    serial = open_dataset("synth", fpha_tree, "train", cfg, training=False, cache_dir=tmp_path / "one")
+    forked = open_dataset("synth", fpha_tree, "train", cfg, training=False, cache_dir=tmp_path / "two")
+    assert serial.warm_cache() == forked.warm_cache(processes=2) == len(serial.records) > 1
+    assert forked.warm_cache(processes=2) == 0  # nothing missing: nothing decoded again
+    for a, b in zip(serial.records, forked.records):
+        assert np.array_equal(np.load(serial.source.cache_path(a)), np.load(forked.source.cache_path(b)))
+    assert not list((tmp_path / "two").rglob("*.tmp.npy"))
+
+
 def test_reading_from_the_cache_keeps_no_file_open(fpha_tree, tmp_path):
     """Every sequence of a dataset read through the cache, again and again: the open file
     descriptors stay as they were (a memory map per cache file would hold one each, and a

@@ -30,6 +30,7 @@ from fhtp.models.network import FHTP
 from fhtp.models.state import load_state_exactly
 from fhtp.models.taxonomy import Taxonomy
 from fhtp.runtime.errors import FhtpError
+from fhtp.runtime.stats import usable_cores
 
 from . import distributed as D
 from .evaluate import autocast, compute_report, predict
@@ -308,6 +309,8 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
 
     for epoch in range(start_epoch, train_cfg.epochs):
         t0 = time.perf_counter()
+        if epoch == start_epoch:  # inside the epoch's time, as it was when the loader built the cache
+            _warm_frame_caches([train_set, val_set], ctx, say)
         stage, stage_loader = stages[epoch]
         stage_loader.sampler.set_epoch(epoch)
         if hasattr(stage_loader.dataset, "set_epoch"):  # the data layer's random windows and augmentation
@@ -401,6 +404,18 @@ def choose_best(best: dict, line: dict, *, has_val: bool) -> tuple[dict, bool]:
 
 
 # ---------------------------------------------------------------------- helpers
+def _warm_frame_caches(datasets: list, ctx: D.DistContext, say: Callable[[str], None]) -> None:
+    """Build the datasets' missing frame-cache files on every core before training starts (rank
+    0; the others wait): left to the loader, the first epoch decodes them in its worker while
+    the training step waits for batches."""
+    if ctx.is_main:
+        t0, cores = time.perf_counter(), usable_cores()
+        built = sum(ds.warm_cache(processes=cores) for ds in datasets if hasattr(ds, "warm_cache"))
+        if built:
+            say(f"frame cache: decoded {built} sequences in {time.perf_counter() - t0:.0f} s ({cores} processes)")
+    D.barrier(ctx)
+
+
 def _read_resume(run_dir: Path) -> tuple[TrainState, dict[str, torch.Tensor]]:
     from safetensors.torch import load_file
 

@@ -15,6 +15,7 @@ once: no memory map (each would hold a file descriptor), no header parsing per f
 from __future__ import annotations
 
 import hashlib
+import multiprocessing
 import os
 from pathlib import Path
 
@@ -82,6 +83,30 @@ class FrameSource:
         os.replace(tmp, path)
         return path
 
+    def ensure_all(self, records: list[SequenceRecord], processes: int = 1) -> int:
+        """Build the missing cache files of `records`, shared out over `processes` forked
+        processes when more than one; returns how many were built (0 without a cache).
+
+        A training run's first epoch would otherwise build them in its loader worker, one
+        sequence at a time while the training step waits (about 15 % of a core for the
+        trainer while the tiny preset's one worker decoded)."""
+        if self.cache_dir is None:
+            return 0
+        missing = [r for r in records if not self.cache_path(r).is_file()]
+        if processes > 1 and len(missing) > 1:
+            global _ENSURING
+            _ENSURING = (self, missing)  # forked children read it: the records keep their ids
+            try:
+                with multiprocessing.get_context("fork").Pool(min(processes, len(missing))) as pool:
+                    for _ in pool.imap_unordered(_ensure_nth, range(len(missing))):
+                        pass
+            finally:
+                _ENSURING = None
+        else:
+            for r in missing:
+                self.ensure(r)
+        return len(missing)
+
     def frames(self, rec: SequenceRecord, positions: np.ndarray) -> np.ndarray:
         """(n, H, W, 3) uint8 RGB for frame positions (all >= 0) of rec."""
         path = self.cache_path(rec)
@@ -115,3 +140,11 @@ class FrameSource:
             if tuple(found) != shape or fortran or dtype != np.uint8:
                 raise DataError(f"{path}: cache file has shape {tuple(found)} ({dtype}), expected {shape} (uint8); delete it")
             return f.tell()
+
+
+_ENSURING: tuple[FrameSource, list[SequenceRecord]] | None = None
+
+
+def _ensure_nth(i: int) -> None:
+    source, records = _ENSURING
+    source.ensure(records[i])

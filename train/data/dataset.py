@@ -146,10 +146,10 @@ class ClipDataset(Dataset):
     def __len__(self) -> int:
         return len(self.windows)
 
-    def warm_cache(self) -> None:
-        """Decode every sequence into the cache now (no-op without a cache_dir)."""
-        for r in self.records:
-            self.source.ensure(r)
+    def warm_cache(self, processes: int = 1) -> int:
+        """Decode every sequence missing from the cache now, over `processes` processes;
+        returns how many were decoded (0 without a cache_dir)."""
+        return self.source.ensure_all(self.records, processes)
 
     def __getitem__(self, i: int) -> dict:
         cfg = self.cfg

@@ -70,13 +70,14 @@ demo-bundle: venv
 # the tiny preset with the schedule it was trained with (2 single-frame + 6 clip epochs, an earlier
 # version of the preset's), its test evaluation (runs/h2o-model/eval-test) and an export to
 # runs/h2o-bundle. One thread in the preset's NCHW layout: channels-last at one thread is MobileNetV3's
-# slowest float32 setting (133 vs 175 train frames/s, the README's train-throughput table).
+# slowest float32 setting (133 vs 175 train frames/s, the README's train-throughput table). The old
+# frame cache goes with the old tree, as in demo-model.
 H2O_DATA ?= runs/h2o-data
 H2O_RUN ?= runs/h2o-model
 h2o-model: venv
 	$(VENV)/bin/fhtp-synth --format h2o --out $(H2O_DATA) --extra-train-subjects 6 --frame-size 480x270 --seed 0 \
 		--workers 2 --overwrite
-	rm -rf $(H2O_RUN)
+	rm -rf $(H2O_RUN) $(H2O_DATA)-cache
 	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(H2O_DATA) --cache-dir $(H2O_DATA)-cache \
 		--out $(H2O_RUN) --seed 0 --epochs 8 --frame-epochs 2 --threads 1 --no-progress
 	$(VENV)/bin/fhtp-eval $(H2O_RUN) --data synth --root $(H2O_DATA) --cache-dir $(H2O_DATA)-cache --split test \

@@ -31,11 +31,13 @@ def trained_run(tree, tmp_path_factory):
     """fhtp-train for two epochs on the tree (shared by the evaluation tests)."""
     out = tmp_path_factory.mktemp("run") / "tiny"
     args = ["--preset", "tiny", "--data", "synth", "--root", str(tree), "--out", str(out), "--epochs", "2",
-            "--batch-size", "4", "--workers", "0", "--lr", "1e-3", "--threads", "1", "--no-progress"]
+            "--batch-size", "4", "--workers", "0", "--lr", "1e-3", "--threads", "1", "--no-progress",
+            "--cache-dir", str(out.parent / "cache")]
     for s in SMALL_SETS:
         args += ["--set", s]
     result = CliRunner().invoke(train_main, args)
     assert result.exit_code == 0, result.output
+    (out.parent / "fhtp-train.log").write_text(result.output)  # beside the run, for the tests that read it
     return out
 
 
@@ -69,6 +71,16 @@ def test_fhtp_train_writes_a_run_with_the_datas_label_spaces(trained_run, tree):
     ckpt = load_checkpoint(trained_run / "best.safetensors")
     assert ckpt.labels.actions == ["open_juice_bottle", "pour_milk"]
     assert set(ckpt.extra["default_intrinsics"]) == {"fx", "fy", "cx", "cy", "width", "height"}
+
+
+def test_fhtp_train_decodes_the_frame_cache_before_the_first_epoch(trained_run):
+    """Every training and validation sequence is decoded up front (on every core), not by the
+    first epoch's loader: one line says how many, before the first epoch's line."""
+    printed = (trained_run.parent / "fhtp-train.log").read_text().splitlines()
+    cache_files = list((trained_run.parent / "cache").rglob("*.npy"))
+    warm = next(i for i, line in enumerate(printed) if line.startswith("frame cache: decoded"))
+    assert printed[warm].startswith(f"frame cache: decoded {len(cache_files)} sequences in ")
+    assert warm < next(i for i, line in enumerate(printed) if line.startswith("epoch 1/2"))
 
 
 def test_fhtp_train_resume_extends_the_run(trained_run, tmp_path):

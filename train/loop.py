@@ -406,8 +406,8 @@ def choose_best(best: dict, line: dict, *, has_val: bool) -> tuple[dict, bool]:
 # ---------------------------------------------------------------------- helpers
 def _warm_frame_caches(datasets: list, ctx: D.DistContext, say: Callable[[str], None]) -> None:
     """Build the datasets' missing frame-cache files on every core before training starts (rank
-    0; the others wait): left to the loader, the first epoch decodes them in its worker while
-    the training step waits for batches."""
+    0; the others wait at a barrier, whose gloo/nccl default timeout is 30 min): left to the
+    loader, the first epoch decodes them in its worker while the training step waits for batches."""
     if ctx.is_main:
         t0, cores = time.perf_counter(), usable_cores()
         built = sum(ds.warm_cache(processes=cores) for ds in datasets if hasattr(ds, "warm_cache"))

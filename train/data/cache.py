@@ -88,8 +88,8 @@ class FrameSource:
         processes when more than one; returns how many were built (0 without a cache).
 
         A training run's first epoch would otherwise build them in its loader worker, one
-        sequence at a time while the training step waits (about 15 % of a core for the
-        trainer while the tiny preset's one worker decoded)."""
+        sequence at a time while the training step waits (14 % of a core for the trainer
+        while the tiny preset's one worker decoded the demo benchmark)."""
         if self.cache_dir is None:
             return 0
         missing = [r for r in records if not self.cache_path(r).is_file()]

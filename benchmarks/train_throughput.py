@@ -156,6 +156,9 @@ def main(backbones, settings, size, clips, steps, threads, out):
     """Train frames/s per backbone and setting, and the share of the machine's limit."""
     threads = threads or usable_cores()
     torch.set_num_threads(threads)
+    from fhtp.train.allocator import keep_freed_memory
+
+    keep_freed_memory()  # as fhtp-train's fit does, so the steps measured are the steps trained
     if size is None:
         from fhtp.models.config import preset_config
 

@@ -33,6 +33,7 @@ from fhtp.runtime.errors import FhtpError
 from fhtp.runtime.stats import usable_cores
 
 from . import distributed as D
+from .allocator import keep_freed_memory
 from .evaluate import autocast, compute_report, predict
 from .heatmap import JointHeatmapHead
 from .losses import fhtp_loss
@@ -217,6 +218,8 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
     """
     train_cfg.validate()
     from .data.dataset import clip_loader
+
+    keep_freed_memory()  # malloc keeps each step's buffers for the next (fhtp.train.allocator)
 
     cfg = model.cfg
     run_dir = Path(run_dir)

@@ -117,7 +117,7 @@ class TrainConfig:
 # back) and it still improved in the last single-frame epoch of the 4 + 4 split this replaced.
 # lr 2e-3, not 1e-3 or 3e-3; the 256x144 input (tiny.json), not 192x108; float32, because
 # MobileNetV3-small's depthwise convolutions gain nothing from bf16 (nor from channels-last);
-# validation every second epoch (a pass costs about 4 % of an epoch). The runs behind each
+# validation every second epoch (a pass costs about 19 s). The runs behind each
 # choice and their figures: README, "Results on the generated benchmark" and the
 # train-throughput table. The paper presets' ResNet-18 is dense convolutions, which
 # channels-last + bf16 autocast runs more than twice as fast as float32 where the CPU has bf16

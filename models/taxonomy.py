@@ -18,6 +18,10 @@ class TaxonomyError(FhtpError, ValueError):
     """A taxonomy file is unreadable or malformed, or a hand-type name is unknown."""
 
 
+# The hand type that stands for "this hand is not in view" (the paper's first type).
+INVISIBLE = "Invisible"
+
+
 @dataclass(frozen=True)
 class HandType:
     name: str
@@ -56,7 +60,7 @@ class Taxonomy:
     def invisible_index(self) -> int | None:
         """Index of the type that stands for 'no hand visible', if the taxonomy has one."""
         try:
-            return self.index("Invisible")
+            return self.index(INVISIBLE)
         except TaxonomyError:
             return None
 

@@ -71,6 +71,29 @@ def test_hand_type_confusion_per_hand_gives_recall_and_the_class_taken_instead(t
     assert data["hand_type"]["right"]["confusion"][3][4] == 1 and data["labels"]["hand_types"][3] == "type3"
 
 
+def test_presence_counts_visible_hands_called_invisible_and_invisible_ones_given_a_type(tmp_path):
+    """Type 0 is Invisible. Right hand: frames typed 2 (called 2), -, 3 (called 3), 3 (called 4)
+    become 0 -> 0, -, 0 -> 3 (a phantom), 2 -> 0 (a miss); left hand: 1 -> 1, 2 -> 2."""
+    labels = Labels(actions=LABELS.actions, objects=LABELS.objects, hand_types=["Invisible"] + [f"type{t}" for t in range(1, 31)])
+    preds = two_hand_predictions()
+    preds.hand_type_gt[:, 1] = [0, -1, 0, 2]
+    preds.hand_type_pred[:, 1] = [0, 2, 3, 0]
+    report = compute_report(preds, labels)
+    right, left = report.presence()["right"], report.presence()["left"]
+    assert (right.visible_frames, right.missed, right.invisible_frames, right.phantom) == (1, 1, 2, 1)
+    assert (right.missed_share, right.phantom_share) == (1.0, 0.5)
+    assert (left.visible_frames, left.missed, left.invisible_frames, left.phantom_share) == (2, 0, 0, None)
+    md = report_markdown(report)
+    assert "| right hand in view but called Invisible, per frame (%) | 100.00 |" in md
+    assert "| right hand out of view but given a visible type, per frame (%) | 50.00 |" in md
+    write_report(report, tmp_path, labels)
+    data = json.loads((tmp_path / "metrics.json").read_text())
+    assert data["hand_type"]["right"]["presence"]["missed"] == 1 and data["hand_type"]["left"]["presence"]["phantom"] == 0
+    # Without an Invisible type there is nothing to split by.
+    assert compute_report(two_hand_predictions(), LABELS).presence()["right"] is None
+    assert "called Invisible" not in report_markdown(compute_report(two_hand_predictions(), LABELS))
+
+
 def test_per_action_breakdown_splits_by_ground_truth_action():
     report = compute_report(two_hand_predictions(), LABELS, per_action=True)
     assert set(report.per_action) == {"open", "pour"}

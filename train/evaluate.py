@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from fhtp.models.checkpoint import Labels
+from fhtp.models.taxonomy import INVISIBLE
 from fhtp.runtime.skeleton import JOINT_NAMES, JOINTS_PER_HAND, hand_names
 
 from . import metrics as M
@@ -177,6 +178,10 @@ class EvalReport:
         total = sum(a.total for a in self.hand_type.values())
         return correct / total if total else None
 
+    def presence(self) -> dict[str, "HandPresence | None"]:
+        """Per typed hand, whether it was seen where it is (from the hand-type confusion)."""
+        return {hand: hand_presence(matrix, self.hand_type_names) for hand, matrix in self.hand_type_confusion.items()}
+
     def summary(self) -> dict[str, float | None]:
         """The headline numbers (validation logs, the ablation)."""
         return {
@@ -192,19 +197,55 @@ class EvalReport:
         }
 
     def to_dict(self) -> dict:
+        presence = {h: (None if p is None else p.to_dict()) for h, p in self.presence().items()}
         return {
             "summary": self.summary(),
             "counts": {"videos": self.videos, "windows": self.windows, "frames": self.frames},
             "action": {"video": self.action_video.to_dict(), "window": self.action_window.to_dict(),
                        "confusion_video": self.action_confusion.tolist()},
             "object": self.object.to_dict(),
-            "hand_type": {h: {**a.to_dict(), "confusion": self.hand_type_confusion[h].tolist()}
+            "hand_type": {h: {**a.to_dict(), "confusion": self.hand_type_confusion[h].tolist(),
+                              "presence": presence[h]}
                           for h, a in self.hand_type.items()},
             "pose": {h: m.to_dict() for h, m in self.pose.items()},
             "joints2d_err_px": self.joints2d_err_px,
             "joints2d_breakdown": {h: b.to_dict() for h, b in self.joints2d.items()},
             "per_action": self.per_action,
         }
+
+
+@dataclass(frozen=True)
+class HandPresence:
+    """A typed hand's frames split by whether the hand is in view, and how many of each the
+    hand-type head got the wrong way round: a missed hand is drawn as absent, a phantom one
+    is drawn where there is none. None where the taxonomy has no Invisible type."""
+
+    visible_frames: int
+    missed: int  # in view, called Invisible
+    invisible_frames: int
+    phantom: int  # not in view, given a visible type
+
+    @property
+    def missed_share(self) -> float | None:
+        return self.missed / self.visible_frames if self.visible_frames else None
+
+    @property
+    def phantom_share(self) -> float | None:
+        return self.phantom / self.invisible_frames if self.invisible_frames else None
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "missed_share": self.missed_share, "phantom_share": self.phantom_share}
+
+
+def hand_presence(confusion: np.ndarray, names: list[str]) -> HandPresence | None:
+    """HandPresence from a (T, T) per-frame hand-type confusion (rows = ground truth)."""
+    if INVISIBLE not in names:
+        return None
+    i = names.index(INVISIBLE)
+    invisible_frames = int(confusion[i].sum())
+    return HandPresence(visible_frames=int(confusion.sum()) - invisible_frames,
+                        missed=int(confusion[:, i].sum() - confusion[i, i]),
+                        invisible_frames=invisible_frames, phantom=invisible_frames - int(confusion[i, i]))
 
 
 def compute_report(preds: Predictions, labels: Labels, per_action: bool = False) -> EvalReport:
@@ -336,6 +377,10 @@ def report_markdown(report: EvalReport, title: str = "fhtp-eval") -> str:
              f"| object accuracy, per frame (%) | {_pct(s['object_acc'])} |"]
     for hand, acc in report.hand_type.items():
         lines.append(f"| hand-type accuracy, {hand} hand, per frame (%) | {_pct(acc.value)} |")
+    for hand, seen in report.presence().items():
+        if seen is not None:
+            lines += [f"| {hand} hand in view but called {INVISIBLE}, per frame (%) | {_pct(seen.missed_share)} |",
+                      f"| {hand} hand out of view but given a visible type, per frame (%) | {_pct(seen.phantom_share)} |"]
     lines += [f"| MEPE (mm) | {_num(s['mepe_mm'])} |", f"| MEPE-RA (mm) | {_num(s['mepe_ra_mm'])} |",
               f"| mean 2D joint error (px at {REFERENCE_WIDTH_PX} wide) | {_num(s['mean_2d_err_px'])} |", ""]
     cam = M.camera_range(report.num_hands)

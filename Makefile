@@ -56,14 +56,19 @@ demo-model-resume: venv
 	$(VENV)/bin/fhtp-train --resume --out $(DEMO_RUN) --threads $(THREADS) --no-progress
 	$(MAKE) demo-bundle
 
-# The steps after training: the bundle from the run's best checkpoint, the sample clip, the figures.
+# The steps after training: the bundle from the run's best checkpoint, the sample clip (a subject
+# of another seed, so no one the model has seen) and its ground truth, the figures, and how the
+# demo's results agree with that truth (missed hands, 2D error, action label: DEMO_CHECK).
+DEMO_TRUTH ?= runs/demo-truth.json
+DEMO_CHECK ?= runs/demo-check.json
 demo-bundle: venv
 	$(VENV)/bin/fhtp-export $(DEMO_RUN)/best.safetensors --out runtime/demo/bundle --int8 --force
 	$(VENV)/bin/python -m fhtp.train.data.synth.video runtime/demo/sample.mp4 \
-		--actions open_juice_bottle,pour_juice_bottle,drink_soda_can --seed 1 --subject 1
+		--actions open_juice_bottle,pour_juice_bottle,drink_soda_can --seed 1 --subject 1 --truth $(DEMO_TRUTH)
 	$(VENV)/bin/python -m fhtp.train.curves $(DEMO_RUN) docs/learning_curves.png --title "tiny preset on the generated FPHA benchmark"
 	$(VENV)/bin/fhtp-run --out runs/demo-sheet --video runs/demo-sheet/demo.mp4 --overwrite
 	$(VENV)/bin/python -m fhtp.runtime.contact_sheet runs/demo-sheet/demo.mp4 docs/demo_contact_sheet.png --frames 12
+	$(VENV)/bin/python -m fhtp.train.clip_check runs/demo-sheet/results.jsonl $(DEMO_TRUTH) --json $(DEMO_CHECK)
 
 # `make h2o-model`: the two-hand model of the README's H2O results (not shipped as a bundle):
 # the H2O layout's 4 subjects (train 1-2, validation 3, test 4) plus 6 extra training subjects,

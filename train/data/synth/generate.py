@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from fhtp.models.taxonomy import load_taxonomy
+from fhtp.models.taxonomy import INVISIBLE, load_taxonomy
 from fhtp.runtime.errors import FhtpError
 
 from .. import fpha, h2o
@@ -198,7 +198,7 @@ def visibility(sim: SequenceSim, K: np.ndarray, size: tuple[int, int]) -> np.nda
 def final_types(sim: SequenceSim, visible: np.ndarray) -> dict[str, list[str]]:
     out = {}
     for h, name in enumerate(("left", "right")):
-        out[name] = [t if visible[f, h] else "Invisible" for f, t in enumerate(sim.hands[h].types)]
+        out[name] = [t if visible[f, h] else INVISIBLE for f, t in enumerate(sim.hands[h].types)]
     return out
 
 

@@ -4,26 +4,37 @@ for fhtp-run that looks like what a camera would give.
     python -m fhtp.train.data.synth.video sample.mp4 --actions open_juice_bottle,pour_juice_bottle --seed 1
 
 Each action is one generated sequence of the same subject, one after the other, at 30 fps
-(FPHA's rate), written with OpenCV's mp4v codec. Same arguments, same frames.
+(FPHA's rate), written with OpenCV's mp4v codec. Same arguments, same frames. With --truth,
+the clip's ground truth per frame goes to a JSON file too (the action, and for the right hand
+whether it is in view, its hand type and its 2D joints in the clip's pixels), which
+`python -m fhtp.train.clip_check` compares with fhtp-run's results.
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import click
 import cv2
+import numpy as np
 
+from fhtp.models.taxonomy import INVISIBLE
 from fhtp.runtime.errors import FhtpCommand
 
 from .actions import ACTIONS
-from .generate import Job, SynthConfig, SynthError, intrinsics_matrix, simulate
+from .generate import Job, SynthConfig, SynthError, final_types, intrinsics_matrix, simulate, visibility
 from .render import SequenceRenderer
 from .scene import FPS
 
 
+RIGHT = 1  # the right hand's index in a simulation's (left, right) hands; FPHA's one hand
+
+
 def write_sample_video(out: str | Path, actions: tuple[str, ...], seed: int = 1, subject: int = 1,
-                       size: tuple[int, int] = (480, 270), duration_scale: float = 1.0) -> int:
-    """Render one sequence per action (FPHA layout's camera) into `out`; returns the frame count."""
+                       size: tuple[int, int] = (480, 270), duration_scale: float = 1.0,
+                       truth: str | Path | None = None) -> int:
+    """Render one sequence per action (FPHA layout's camera) into `out`, and its ground truth
+    into `truth` (JSON) when given; returns the frame count."""
     cfg = SynthConfig(format="fpha", seed=seed, actions=tuple(actions), frame_size=size,
                       duration_scale=duration_scale).validate()
     out = Path(out)
@@ -33,17 +44,30 @@ def write_sample_video(out: str | Path, actions: tuple[str, ...], seed: int = 1,
                              FPS, size)
     if not writer.isOpened():
         raise SynthError(f"{out}: OpenCV cannot write this video file")
-    frames = 0
+    K = intrinsics_matrix(cfg.native, size)
+    native = (cfg.native["width"], cfg.native["height"])
+    rows: list[dict] = []
     try:
-        for a in range(len(cfg.action_specs)):
+        for a, spec in enumerate(cfg.action_specs):
             sim, rng = simulate(cfg, Job(subject, a, 0))
-            renderer = SequenceRenderer(sim, intrinsics_matrix(cfg.native, size), size[0], size[1], rng)
+            renderer = SequenceRenderer(sim, K, size[0], size[1], rng)
             for f in range(sim.num_frames):
                 writer.write(cv2.cvtColor(renderer.render(f), cv2.COLOR_RGB2BGR))
-                frames += 1
+            # In view and typed as the training labels are (decided at the native size).
+            types = final_types(sim, visibility(sim, intrinsics_matrix(cfg.native, native), native))["right"]
+            cam = sim.camera.to_camera(sim.hands[RIGHT].joints_w)  # (T, 21, 3)
+            uv = (K @ cam.transpose(0, 2, 1)).transpose(0, 2, 1)
+            uv = uv[..., :2] / np.maximum(uv[..., 2:], 1e-6)
+            rows += [{"frame": len(rows) + f, "action": spec.name,
+                      "right": {"in_view": types[f] != INVISIBLE, "hand_type": types[f],
+                                "joints2d_px": np.round(uv[f], 2).tolist()}}
+                     for f in range(sim.num_frames)]
     finally:
         writer.release()
-    return frames
+    if truth is not None:
+        Path(truth).write_text(json.dumps({"video": out.name, "size": list(size), "fps": FPS, "frames": rows}),
+                               encoding="utf-8")
+    return len(rows)
 
 
 @click.command("fhtp-synth-video", cls=FhtpCommand)
@@ -54,7 +78,9 @@ def write_sample_video(out: str | Path, actions: tuple[str, ...], seed: int = 1,
 @click.option("--subject", default=1, show_default=True, type=click.IntRange(1))
 @click.option("--size", default="480x270", show_default=True, help="WIDTHxHEIGHT.")
 @click.option("--duration-scale", default=1.0, show_default=True, type=float, help="<1: shorter sequences.")
-def main(out, actions, seed, subject, size, duration_scale):
+@click.option("--truth", type=click.Path(dir_okay=False),
+              help="Also write the clip's ground truth per frame to this JSON file (for fhtp.train.clip_check).")
+def main(out, actions, seed, subject, size, duration_scale, truth):
     """Write a generated clip (one sequence per action) as a video file."""
     try:
         w, h = (int(v) for v in size.lower().split("x"))
@@ -63,7 +89,8 @@ def main(out, actions, seed, subject, size, duration_scale):
     names = tuple(a.strip() for a in actions.split(",") if a.strip())
     if not names:
         raise click.BadParameter("no action named (comma-separated names)", param_hint="--actions")
-    n = write_sample_video(out, names, seed=seed, subject=subject, size=(w, h), duration_scale=duration_scale)
+    n = write_sample_video(out, names, seed=seed, subject=subject, size=(w, h), duration_scale=duration_scale,
+                           truth=truth)
     click.echo(f"{out}: {n} frames at {FPS:g} fps, {w}x{h}")
 
 

@@ -147,29 +147,26 @@ class ModelEMA:
             p.requires_grad_(False)
         self.decay = float(decay)
         self.updates = 0
-        self._pairs_of: FHTP | None = None
+        # ([EMA floats], [model floats]) and [(EMA, model)] for the other tensors, from the first
+        # update on: the optimizer and load_state_dict change the tensors in place, so they stay
+        # the model's (an EMA follows one model for its life).
+        self._floats: tuple[list[torch.Tensor], list[torch.Tensor]] | None = None
+        self._others: list[tuple[torch.Tensor, torch.Tensor]] = []
 
     @torch.no_grad()
     def update(self, model: FHTP) -> None:
         self.updates += 1
         d = min(self.decay, (1 + self.updates) / (10 + self.updates))
+        if self._floats is None:
+            avg_sd, now_sd = self.module.state_dict(), model.state_dict()
+            floats = [k for k, a in avg_sd.items() if a.dtype.is_floating_point]
+            self._floats = [avg_sd[k] for k in floats], [now_sd[k].detach() for k in floats]
+            self._others = [(a, now_sd[k]) for k, a in avg_sd.items() if not a.dtype.is_floating_point]
         # One fused lerp over all floating-point tensors: a loop over the ~300 tensors of two
         # state_dict() calls cost 5.6 ms per step for the tiny model, the fused one 0.4 ms.
-        floats, others = self._pairs(model)
-        torch._foreach_lerp_(floats[0], floats[1], 1.0 - d)
-        for avg, now in others:
+        torch._foreach_lerp_(self._floats[0], self._floats[1], 1.0 - d)
+        for avg, now in self._others:
             avg.copy_(now)
-
-    def _pairs(self, model: FHTP):
-        """([EMA floats], [model floats]) and [(EMA, model)] for the other tensors, built once per
-        model: the optimizer and load_state_dict update the tensors in place, so they stay valid."""
-        if self._pairs_of is not model:
-            avg_sd, now_sd = self.module.state_dict(), model.state_dict()
-            floats = [(a, now_sd[k].detach()) for k, a in avg_sd.items() if a.dtype.is_floating_point]
-            self._cached = ([a for a, _ in floats], [n for _, n in floats]), \
-                [(a, now_sd[k]) for k, a in avg_sd.items() if not a.dtype.is_floating_point]
-            self._pairs_of = model
-        return self._cached
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         return {**{f"ema.{k}": v for k, v in self.module.state_dict().items()},

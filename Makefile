@@ -56,15 +56,18 @@ demo-model-resume: venv
 	$(VENV)/bin/fhtp-train --resume --out $(DEMO_RUN) --threads $(THREADS) --no-progress
 	$(MAKE) demo-bundle
 
-# The steps after training: the bundle from the run's best checkpoint, the sample clip (a subject
-# of another seed, so no one the model has seen) and its ground truth, the figures, and how the
-# demo's results agree with that truth (missed hands, 2D error, action label: DEMO_CHECK).
+# The steps after training: the bundle from the run's best checkpoint, the sample clip and its
+# ground truth, the figures, and how the demo's results agree with that truth (missed hands, 2D
+# error, action label: DEMO_CHECK). The clip's subject is of another seed, so no one the model has
+# seen, in the darkest skin tone (the one the benchmark's subjects lacked before they were drawn
+# to cover every tone; the clip is the same as before that change).
 DEMO_TRUTH ?= runs/demo-truth.json
 DEMO_CHECK ?= runs/demo-check.json
 demo-bundle: venv
 	$(VENV)/bin/fhtp-export $(DEMO_RUN)/best.safetensors --out runtime/demo/bundle --int8 --force
 	$(VENV)/bin/python -m fhtp.train.data.synth.video runtime/demo/sample.mp4 \
-		--actions open_juice_bottle,pour_juice_bottle,drink_soda_can --seed 1 --subject 1 --truth $(DEMO_TRUTH)
+		--actions open_juice_bottle,pour_juice_bottle,drink_soda_can --seed 1 --subject 1 --skin-tone 5 \
+		--truth $(DEMO_TRUTH)
 	$(VENV)/bin/python -m fhtp.train.curves $(DEMO_RUN) docs/learning_curves.png --title "tiny preset on the generated FPHA benchmark"
 	$(VENV)/bin/fhtp-run --out runs/demo-sheet --video runs/demo-sheet/demo.mp4 --overwrite
 	$(VENV)/bin/python -m fhtp.runtime.contact_sheet runs/demo-sheet/demo.mp4 docs/demo_contact_sheet.png --frames 12

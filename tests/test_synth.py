@@ -13,9 +13,11 @@ from data_fixtures import FPHA_ARGS, H2O_ARGS, make_tree
 from fhtp.models.taxonomy import load_taxonomy
 from fhtp.train.data.synth.actions import ACTIONS
 from fhtp.train.data.synth.cli import main as synth_main
-from fhtp.train.data.synth.generate import Job, SynthConfig, generate, intrinsics_matrix, simulate
+from fhtp.train.data.synth.generate import (Job, SynthConfig, generate, intrinsics_matrix, simulate, skin_tone_for,
+                                               subject_for)
 from fhtp.train.data.synth.hand import POSE_LIMITS, HandShape, clip_pose, forward_kinematics
 from fhtp.train.data.synth.poses import SPEC_BY_NAME, TIP, fit_grip, spec
+from fhtp.train.data.synth.scene import SKIN_TONES
 from fhtp.runtime.skeleton import PARENTS
 
 
@@ -47,6 +49,23 @@ def test_extra_training_subjects_leave_the_benchmark_subjects_byte_identical(fph
     assert summary["test_subjects"] == json.loads(a["synth_summary.json"])["test_subjects"]
     split = (more / "data_split_action_recognition.txt").read_text().split("Test")
     assert f"Subject_{n + 1}/" in split[0] and f"Subject_{n + 1}/" not in split[1]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 7])
+def test_every_six_subjects_have_every_skin_tone(seed):
+    """Subjects 1-6 and 7-12 each cover the palette, so the default benchmark's 9 training
+    subjects (1-3 and 7-12) have every tone; an overridden tone changes the skin alone."""
+    tones = [skin_tone_for(seed, i) for i in range(1, 13)]
+    assert sorted(tones[:6]) == sorted(tones[6:]) == list(range(len(SKIN_TONES))), tones
+    assert set(tones[:3] + tones[6:]) == set(range(len(SKIN_TONES)))
+    subjects = [subject_for(seed, i) for i in range(1, 13)]
+    for s, t in zip(subjects, tones):  # each skin is its tone with a small jitter (sd 8 per channel)
+        assert np.abs(np.subtract(s.skin, SKIN_TONES[t])).max() < 40
+    darkest = subject_for(seed, 1, skin_tone=len(SKIN_TONES) - 1)
+    first = subjects[0]
+    assert np.abs(np.subtract(darkest.skin, SKIN_TONES[-1])).max() < 40
+    assert (darkest.sleeve, darkest.speed) == (first.sleeve, first.speed)
+    assert np.array_equal(darkest.style, first.style) and np.array_equal(darkest.shape.radii(), first.shape.radii())
 
 
 def test_different_seeds_give_different_data(fpha_tree, tmp_path):

@@ -26,7 +26,7 @@ from .. import fpha, h2o
 from ..hand_type_labels import runs, write_plain, write_range_csvs
 from .actions import ACTION_BY_NAME, ACTIONS, ActionSpec, object_names
 from .render import SequenceRenderer
-from .scene import FPS, SequenceSim, Subject, simulate_sequence
+from .scene import FPS, SKIN_TONES, SequenceSim, Subject, simulate_sequence
 
 FORMATS = ("fpha", "h2o")
 H2O_SCENES = ("h1", "h2", "k1", "k2", "o1", "o2")
@@ -149,8 +149,20 @@ def intrinsics_matrix(native: dict, size: tuple[int, int]) -> np.ndarray:
     return np.array([[native["fx"] * sx, 0, native["cx"] * sx], [0, native["fy"] * sy, native["cy"] * sy], [0, 0, 1.0]])
 
 
-def subject_for(seed: int, index: int) -> Subject:
-    return Subject.sample(index, np.random.default_rng([seed, index, 7919]))
+def skin_tone_for(seed: int, index: int) -> int:
+    """Which of SKIN_TONES subject `index` (1-based) has: every run of len(SKIN_TONES) subjects
+    (1-6, 7-12, ...) has each tone once, in an order drawn from the seed. Drawn independently,
+    the 12 subjects of the default benchmark (seed 0) had no one of the darkest tone, and the
+    model trained on them missed the hand of the demo clip's subject, who has it, in 23 % of its
+    frames (0 % with the same clip in a lighter tone)."""
+    block, position = divmod(index - 1, len(SKIN_TONES))
+    return int(np.random.default_rng([seed, block, 4099]).permutation(len(SKIN_TONES))[position])
+
+
+def subject_for(seed: int, index: int, skin_tone: int | None = None) -> Subject:
+    """Subject `index` of the seed; skin_tone (an index into SKIN_TONES) overrides its tone alone."""
+    tone = skin_tone_for(seed, index) if skin_tone is None else skin_tone
+    return Subject.sample(index, np.random.default_rng([seed, index, 7919]), tone)
 
 
 def sequence_rng(cfg: SynthConfig, job: Job) -> np.random.Generator:
@@ -158,9 +170,9 @@ def sequence_rng(cfg: SynthConfig, job: Job) -> np.random.Generator:
     return np.random.default_rng([cfg.seed, job.subject, action_id, job.index, 31])
 
 
-def simulate(cfg: SynthConfig, job: Job) -> tuple[SequenceSim, np.random.Generator]:
+def simulate(cfg: SynthConfig, job: Job, skin_tone: int | None = None) -> tuple[SequenceSim, np.random.Generator]:
     rng = sequence_rng(cfg, job)
-    subject = subject_for(cfg.seed, job.subject)
+    subject = subject_for(cfg.seed, job.subject, skin_tone)
     if cfg.duration_scale != 1.0:
         subject = Subject(subject.index, subject.shape, subject.skin, subject.sleeve, subject.speed / cfg.duration_scale,
                           subject.style, subject.camera_offset)

@@ -31,8 +31,10 @@ class Subject:
     camera_offset: np.ndarray  # (3,) where this subject's head sits
 
     @staticmethod
-    def sample(index: int, rng: np.random.Generator) -> "Subject":
-        skin = np.asarray(SKIN_TONES[int(rng.integers(len(SKIN_TONES)))], float) + rng.normal(0, 8, 3)
+    def sample(index: int, rng: np.random.Generator, tone: int) -> "Subject":
+        """A subject whose skin is SKIN_TONES[tone] (jittered); everything else from rng."""
+        rng.integers(len(SKIN_TONES))  # drawn and unused: the draws after it stay those of a tree with random tones
+        skin = np.asarray(SKIN_TONES[tone], float) + rng.normal(0, 8, 3)
         return Subject(index=index, shape=HandShape.sample(rng), skin=tuple(int(v) for v in skin.clip(0, 255)),
                        sleeve=SLEEVES[int(rng.integers(len(SLEEVES)))], speed=float(rng.uniform(0.82, 1.22)),
                        style=rng.normal(0, 0.04, POSE_DIM), camera_offset=rng.normal(0, [0.015, 0.02, 0.02]))

@@ -24,7 +24,7 @@ from fhtp.runtime.errors import FhtpCommand
 from .actions import ACTIONS
 from .generate import Job, SynthConfig, SynthError, final_types, intrinsics_matrix, simulate, visibility
 from .render import SequenceRenderer
-from .scene import FPS
+from .scene import FPS, SKIN_TONES
 
 
 RIGHT = 1  # the right hand's index in a simulation's (left, right) hands; FPHA's one hand
@@ -32,9 +32,12 @@ RIGHT = 1  # the right hand's index in a simulation's (left, right) hands; FPHA'
 
 def write_sample_video(out: str | Path, actions: tuple[str, ...], seed: int = 1, subject: int = 1,
                        size: tuple[int, int] = (480, 270), duration_scale: float = 1.0,
-                       truth: str | Path | None = None) -> int:
+                       truth: str | Path | None = None, skin_tone: int | None = None) -> int:
     """Render one sequence per action (FPHA layout's camera) into `out`, and its ground truth
-    into `truth` (JSON) when given; returns the frame count."""
+    into `truth` (JSON) when given; skin_tone (an index into SKIN_TONES) overrides the subject's.
+    Returns the frame count."""
+    if skin_tone is not None and not 0 <= skin_tone < len(SKIN_TONES):
+        raise SynthError(f"skin tone {skin_tone}: must be 0-{len(SKIN_TONES) - 1} (lightest to darkest)")
     cfg = SynthConfig(format="fpha", seed=seed, actions=tuple(actions), frame_size=size,
                       duration_scale=duration_scale).validate()
     out = Path(out)
@@ -49,7 +52,7 @@ def write_sample_video(out: str | Path, actions: tuple[str, ...], seed: int = 1,
     rows: list[dict] = []
     try:
         for a, spec in enumerate(cfg.action_specs):
-            sim, rng = simulate(cfg, Job(subject, a, 0))
+            sim, rng = simulate(cfg, Job(subject, a, 0), skin_tone)
             renderer = SequenceRenderer(sim, K, size[0], size[1], rng)
             for f in range(sim.num_frames):
                 writer.write(cv2.cvtColor(renderer.render(f), cv2.COLOR_RGB2BGR))
@@ -78,9 +81,11 @@ def write_sample_video(out: str | Path, actions: tuple[str, ...], seed: int = 1,
 @click.option("--subject", default=1, show_default=True, type=click.IntRange(1))
 @click.option("--size", default="480x270", show_default=True, help="WIDTHxHEIGHT.")
 @click.option("--duration-scale", default=1.0, show_default=True, type=float, help="<1: shorter sequences.")
+@click.option("--skin-tone", type=int, help=f"The subject's skin tone instead of its own: 0-{len(SKIN_TONES) - 1}, "
+              "lightest to darkest.")
 @click.option("--truth", type=click.Path(dir_okay=False),
               help="Also write the clip's ground truth per frame to this JSON file (for fhtp.train.clip_check).")
-def main(out, actions, seed, subject, size, duration_scale, truth):
+def main(out, actions, seed, subject, size, duration_scale, skin_tone, truth):
     """Write a generated clip (one sequence per action) as a video file."""
     try:
         w, h = (int(v) for v in size.lower().split("x"))
@@ -90,7 +95,7 @@ def main(out, actions, seed, subject, size, duration_scale, truth):
     if not names:
         raise click.BadParameter("no action named (comma-separated names)", param_hint="--actions")
     n = write_sample_video(out, names, seed=seed, subject=subject, size=(w, h), duration_scale=duration_scale,
-                           truth=truth)
+                           truth=truth, skin_tone=skin_tone)
     click.echo(f"{out}: {n} frames at {FPS:g} fps, {w}x{h}")
 
 

@@ -33,6 +33,8 @@ def test_bad_arguments_are_one_line_errors(tmp_path):
         write_sample_video(tmp_path / "clip.txt", ("pour_milk",))
     result = CliRunner().invoke(main, [str(tmp_path / "c.mp4"), "--actions", "juggle"])
     assert result.exit_code == 1 and "unknown action 'juggle'" in result.output and "Traceback" not in result.output
+    result = CliRunner().invoke(main, [str(tmp_path / "c.mp4"), "--skin-tone", "6"])
+    assert result.exit_code == 1 and "skin tone 6: must be 0-5" in result.output
     result = CliRunner().invoke(main, [str(tmp_path / "c.mp4"), "--size", "big"])
     assert result.exit_code == 2 and "WIDTHxHEIGHT" in result.output
 

@@ -152,9 +152,8 @@ def intrinsics_matrix(native: dict, size: tuple[int, int]) -> np.ndarray:
 def skin_tone_for(seed: int, index: int) -> int:
     """Which of SKIN_TONES subject `index` (1-based) has: every run of len(SKIN_TONES) subjects
     (1-6, 7-12, ...) has each tone once, in an order drawn from the seed. Drawn independently,
-    the 12 subjects of the default benchmark (seed 0) had no one of the darkest tone, and the
-    model trained on them missed the hand of the demo clip's subject, who has it, in 23 % of its
-    frames (0 % with the same clip in a lighter tone)."""
+    seed 0's 12 subjects had none of the darkest tone, and a model trained on them lost the
+    hands of that tone (README, "Data")."""
     block, position = divmod(index - 1, len(SKIN_TONES))
     return int(np.random.default_rng([seed, block, 4099]).permutation(len(SKIN_TONES))[position])
 

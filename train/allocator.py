@@ -1,4 +1,4 @@
-"""glibc's malloc, set up for a training process.
+"""glibc's malloc, set up for a training or evaluation process.
 
 A training step allocates and frees the same large activation and gradient buffers every
 step. With glibc's defaults, buffers above its mmap threshold get fresh pages from the kernel
@@ -8,6 +8,7 @@ the kernel. Raising the mmap threshold to glibc's largest (32 MiB), and the trim
 and top pad far above a step's working set, keeps freed memory in the process for the next
 step (the resident size stays at the step's peak instead of falling between steps). The
 arithmetic is untouched: the weights after a few steps are bit-identical with and without.
+Evaluation's forward passes page-faulted the same way: fhtp-eval applies it too.
 """
 from __future__ import annotations
 

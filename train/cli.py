@@ -185,7 +185,10 @@ def eval_main(checkpoint, data_kind, root, split, out_dir, per_action, batch_siz
     split: JSON, Markdown and PNG plots."""
     from fhtp.models.checkpoint import resolve_checkpoint
 
+    from .allocator import keep_freed_memory
+
     _set_threads(threads)
+    keep_freed_memory()  # as in training (the demo test split: 12-13 s instead of 29-42 s with malloc's defaults)
     if not Path(root).is_dir():
         raise click.BadParameter(f"{root}: not a folder", param_hint="--root")
     checkpoint = resolve_checkpoint(checkpoint, log=lambda line: click.echo(f"fhtp-eval: {line}", err=True))

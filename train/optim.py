@@ -112,9 +112,10 @@ class TrainConfig:
 # many hands per step instead of 4 clips' worth), then clips; a larger learning rate (3e-5
 # barely moves a random-init network in the time it has) with a short warm-up and one
 # cosine decay over both stages, an EMA of the weights, the training-only heatmap head
-# (fhtp.train.heatmap), batch 4 clips, one loader worker. 10 epochs, the first 6 on single
+# (fhtp.train.heatmap), batch 4 clips, one loader worker. 14 epochs, the first 8 on single
 # frames: the pose is learned there (the clip stage at a high learning rate gives part of it
-# back) and it still improved in the last single-frame epoch of the 4 + 4 split this replaced.
+# back), the action in the clip stage; with the allocator settings (fhtp.train.allocator) 14
+# epochs fit the budget that 10 filled before.
 # lr 2e-3, not 1e-3 or 3e-3; the 256x144 input (tiny.json), not 192x108; float32, because
 # MobileNetV3-small's depthwise convolutions gain nothing from bf16 (nor from channels-last);
 # validation every second epoch (a pass costs about 19 s). The runs behind each
@@ -125,7 +126,7 @@ class TrainConfig:
 TRAIN_PRESETS: dict[str, dict] = {
     "paper-fpha": {"channels_last": True, "amp": True},
     "paper-h2o": {"channels_last": True, "amp": True},
-    "tiny": {"epochs": 10, "frame_epochs": 6, "batch_size": 4, "workers": 1, "lr": 2e-3, "schedule": "cosine",
+    "tiny": {"epochs": 14, "frame_epochs": 8, "batch_size": 4, "workers": 1, "lr": 2e-3, "schedule": "cosine",
              "warmup_epochs": 0.25, "ema_decay": 0.998, "heatmap_weight": 0.1, "val_every": 2},
 }
 

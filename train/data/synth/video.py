@@ -21,6 +21,7 @@ import numpy as np
 from fhtp.models.taxonomy import INVISIBLE
 from fhtp.runtime.errors import FhtpCommand
 
+from ..dataset import project
 from .actions import ACTIONS
 from .generate import Job, SynthConfig, SynthError, final_types, intrinsics_matrix, simulate, visibility
 from .render import SequenceRenderer
@@ -49,6 +50,7 @@ def write_sample_video(out: str | Path, actions: tuple[str, ...], seed: int = 1,
         raise SynthError(f"{out}: OpenCV cannot write this video file")
     K = intrinsics_matrix(cfg.native, size)
     native = (cfg.native["width"], cfg.native["height"])
+    K_native = intrinsics_matrix(cfg.native, native)
     rows: list[dict] = []
     try:
         for a, spec in enumerate(cfg.action_specs):
@@ -57,13 +59,11 @@ def write_sample_video(out: str | Path, actions: tuple[str, ...], seed: int = 1,
             for f in range(sim.num_frames):
                 writer.write(cv2.cvtColor(renderer.render(f), cv2.COLOR_RGB2BGR))
             # In view and typed as the training labels are (decided at the native size).
-            types = final_types(sim, visibility(sim, intrinsics_matrix(cfg.native, native), native))["right"]
-            cam = sim.camera.to_camera(sim.hands[RIGHT].joints_w)  # (T, 21, 3)
-            uv = (K @ cam.transpose(0, 2, 1)).transpose(0, 2, 1)
-            uv = uv[..., :2] / np.maximum(uv[..., 2:], 1e-6)
+            types = final_types(sim, visibility(sim, K_native, native))["right"]
+            uv = project(sim.camera.to_camera(sim.hands[RIGHT].joints_w), K)  # (T, 21, 2), as the 2D labels
             rows += [{"frame": len(rows) + f, "action": spec.name,
                       "right": {"in_view": types[f] != INVISIBLE, "hand_type": types[f],
-                                "joints2d_px": np.round(uv[f], 2).tolist()}}
+                                "joints2d_px": np.round(uv[f].astype(float), 2).tolist()}}
                      for f in range(sim.num_frames)]
     finally:
         writer.release()

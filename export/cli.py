@@ -95,9 +95,13 @@ def _export(checkpoint, out, force, int8, calib, preset, random_init, overrides,
                              check_parity=not no_parity, extra=ckpt.extra, log=_log, exporter=exporter)
     precision = ""
     if int8:
-        from .quantize import int8_encoder_slower
+        from .quantize import int8_not_advised
 
-        precision = "" if int8_encoder_slower(manifest.quantization["encoder"]["latency_ms"]) else " --precision int8"
+        reason = int8_not_advised(manifest.quantization)
+        if reason:
+            _log(f"note: run this bundle in FP32 (the default): {reason}")
+        else:
+            precision = " --precision int8"
     click.echo("next:")
     click.echo(f"  fhtp-run VIDEO --model {out}{precision} --video annotated.mp4   # a video file, camera index or stream")
     click.echo(f"  fhtp-bench --model {out} --out bench   # latency, throughput and memory on this machine")

@@ -150,6 +150,21 @@ def int8_encoder_slower(latency_ms: dict[str, float]) -> bool:
     return latency_ms["int8"] >= latency_ms["fp32"]
 
 
+def int8_not_advised(quantization: dict) -> str | None:
+    """Why a bundle's INT8 set should not be the one fhtp-run is pointed at (manifest.quantization),
+    or None when its encoder measured faster than FP32 and the whole INT8 chain agrees with FP32
+    within QUALITY_BOUNDS. The encoder is written whatever it measures (fhtp-bench measures it,
+    and OpenVINO's INT8 runs the same QDQ graph); this only decides what the exporter recommends."""
+    encoder = quantization["encoder"]
+    if int8_encoder_slower(encoder["latency_ms"]):
+        return f"its INT8 encoder measured slower than FP32 ({encoder['latency_ms']['int8']:.2f} vs " \
+               f"{encoder['latency_ms']['fp32']:.2f} ms)"
+    misses = within_bounds(quantization["agreement"])
+    if misses:
+        return "INT8 agrees with FP32 outside the quality bounds (" + "; ".join(misses) + ")"
+    return None
+
+
 def table_readers(path: Path) -> list[str]:
     """Names of the nodes that read the text table (kept in float)."""
     proto = onnx.load_model(str(path))
@@ -320,11 +335,16 @@ def quantize_bundle(model: FHTP, folder: Path, manifest: Manifest, calibration: 
     mepe32, mepe8 = mepe_mm(ref32["joints3d"], val_clips), mepe_mm(out8["joints3d"], val_clips)
     figures["mepe_fp32_mm"], figures["mepe_int8_mm"] = mepe32, mepe8
     figures["mepe_change_mm"] = None if mepe32 is None else mepe8 - mepe32
+    # The encoder has no FP32 fallback in the INT8 set (see int8_not_advised), so its own misses
+    # of the transformers' bounds are recorded and said rather than decided on.
+    encoder_misses = within_bounds(figures["encoder_int8_only"])
+    if encoder_misses:
+        log(f"  note: the INT8 encoder alone is outside the quality bounds: {'; '.join(encoder_misses)}")
     manifest.quantization = {
         "tool": "onnxruntime.quantization",
         "encoder": {**settings.to_dict(), "calibration": calibration_note, "calibration_frames": int(len(frames)),
                     "latency_ms": {"fp32": encoder_ms["fp32"], "int8": encoder_ms["int8"]},
-                    "excluded_nodes": [], "note": encoder_note},
+                    "excluded_nodes": [], "note": encoder_note, "misses": encoder_misses},
         "local": choices["local"],
         "global": choices["global"],
         "agreement": figures,

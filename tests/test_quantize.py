@@ -14,6 +14,7 @@ from click.testing import CliRunner
 
 from fhtp.export import ExportError
 from fhtp.export.cli import main as export_cli
+from fhtp.export.quantize import int8_not_advised, within_bounds
 from fhtp.runtime.bundle import GRAPHS, MANIFEST_NAME, TEXT_TABLE_INITIALIZER, graph_file, load_manifest
 from test_export_support import briefly_trained, export_config, export_model
 
@@ -138,6 +139,19 @@ def test_manifest_records_agreement_and_mepe_change_against_fp32(int8):
         assert 0.0 <= figures[key] <= 1.0
     assert figures["mepe_change_mm"] == pytest.approx(figures["mepe_int8_mm"] - figures["mepe_fp32_mm"])
     assert "encoder_int8_only" in figures
+    # The encoder's own figures against the transformers' bounds, as the exporter reads them.
+    assert int8.manifest.quantization["encoder"]["misses"] == within_bounds(figures["encoder_int8_only"])
+
+
+def test_int8_is_advised_only_when_faster_and_within_the_bounds():
+    within = {"action_agreement": 1.0, "hand_type_agreement": 0.995, "object_agreement": 1.0, "joints_mean_diff_mm": 0.4}
+    faster = {"fp32": 0.9, "int8": 0.6}
+    assert int8_not_advised({"encoder": {"latency_ms": faster}, "agreement": within}) is None
+    slower = int8_not_advised({"encoder": {"latency_ms": {"fp32": 0.56, "int8": 0.84}}, "agreement": within})
+    assert "slower than FP32 (0.84 vs 0.56 ms)" in slower
+    outside = int8_not_advised({"encoder": {"latency_ms": faster},
+                                "agreement": {**within, "hand_type_agreement": 0.92, "joints_mean_diff_mm": 13.0}})
+    assert "hand type agreement 0.920 < 0.99" in outside and "joints mean diff mm 13.000 > 1.0" in outside
 
 
 def test_calibration_from_an_image_folder(tmp_path, int8):

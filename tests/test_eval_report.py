@@ -103,6 +103,22 @@ def test_per_action_breakdown_splits_by_ground_truth_action():
     assert "| pour | 1 |" in report_markdown(report)
 
 
+def test_per_subject_breakdown_where_the_split_holds_more_than_one_subject(tmp_path):
+    preds = two_hand_predictions()
+    report = compute_report(preds, LABELS, subjects={"a": "Subject_5", "b": "Subject_6"})
+    assert list(report.per_subject) == ["Subject_5", "Subject_6"]
+    assert report.per_subject["Subject_5"]["action_video_acc"] == 1.0
+    assert report.per_subject["Subject_6"]["action_video_acc"] == 0.0
+    assert report.per_subject["Subject_6"]["mepe_mm"] == pytest.approx(10.0)  # the unannotated left hand is not scored
+    assert report.per_subject["Subject_5"]["mepe_mm"] == pytest.approx(5.0)
+    assert "| Subject_6 | 1 | 0.00 |" in report_markdown(report)
+    write_report(report, tmp_path, LABELS)
+    assert json.loads((tmp_path / "metrics.json").read_text())["per_subject"]["Subject_5"]["videos"] == 1
+    # One subject: nothing to break down.
+    alone = compute_report(preds, LABELS, subjects={"a": "Subject_5", "b": "Subject_5"})
+    assert alone.per_subject is None and "| subject |" not in report_markdown(alone)
+
+
 def test_2d_error_is_split_by_where_the_true_joint_lies():
     """One hand, input 100x50 (reported at 480 wide: x4.8): in frame 0 every joint is inside and
     1 px off; in frame 1 the hand has left the view (x = -20) and the guess is 10 px off."""

@@ -227,7 +227,8 @@ def evaluate_checkpoint(checkpoint, data_kind: str, root: str, split: str = "tes
     ctx_device = _device(device).device
     model = ckpt.model.to(ctx_device)
     loader = clip_loader(dataset, batch_size=batch_size, workers=workers)
-    report = compute_report(predict(model, loader, ctx_device, amp), ckpt.labels, per_action=per_action)
+    report = compute_report(predict(model, loader, ctx_device, amp), ckpt.labels, per_action=per_action,
+                            subjects={r.sequence: r.subject for r in dataset.records})
     out = Path(out_dir) if out_dir else Path(checkpoint).resolve().parent / f"eval-{split}"
     paths = write_report(report, out, ckpt.labels, extra={"checkpoint": str(checkpoint), "data": data_kind,
                                                            "root": str(root), "split": split})

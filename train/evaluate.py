@@ -142,6 +142,7 @@ class EvalReport:
     hand_type_confusion: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     hand_type_names: list[str] = field(default_factory=list, repr=False)  # the confusion's classes
     per_action: dict[str, dict] | None = None
+    per_subject: dict[str, dict] | None = None  # where the split holds more than one subject
 
     # ---- summaries over hands (the mean of the per-hand figures)
     def _mean(self, pick) -> float | None:
@@ -211,6 +212,7 @@ class EvalReport:
             "joints2d_err_px": self.joints2d_err_px,
             "joints2d_breakdown": {h: b.to_dict() for h, b in self.joints2d.items()},
             "per_action": self.per_action,
+            "per_subject": self.per_subject,
         }
 
 
@@ -248,19 +250,31 @@ def hand_presence(confusion: np.ndarray, names: list[str]) -> HandPresence | Non
                         invisible_frames=invisible_frames, phantom=invisible_frames - int(confusion[i, i]))
 
 
-def compute_report(preds: Predictions, labels: Labels, per_action: bool = False) -> EvalReport:
-    """Reduce predictions to the metrics. per_action adds a breakdown by ground-truth action."""
+def compute_report(preds: Predictions, labels: Labels, per_action: bool = False,
+                   subjects: dict[str, str] | None = None) -> EvalReport:
+    """Reduce predictions to the metrics. per_action adds a breakdown by ground-truth action;
+    subjects (video id -> subject) one by subject where the videos come from more than one: a
+    test split of two subjects can move by several points with one of them alone."""
     report = _report(preds, len(labels.actions), labels.hand_types)
     if per_action:
         report.per_action = {}
         video_action = dict(zip(*_video_targets(preds)))
         for a, name in enumerate(labels.actions):
             videos = {v for v, t in video_action.items() if t == a}
-            if not videos:
-                continue
-            sub = _report(_subset(preds, videos), len(labels.actions), labels.hand_types)
-            report.per_action[name] = {"videos": sub.videos, **sub.summary()}
+            if videos:
+                report.per_action[name] = _breakdown_row(preds, videos, labels)
+    if subjects is not None:
+        groups: dict[str, set[str]] = {}
+        for video in dict.fromkeys(preds.window_video):
+            groups.setdefault(subjects[video], set()).add(video)
+        if len(groups) > 1:
+            report.per_subject = {name: _breakdown_row(preds, groups[name], labels) for name in sorted(groups)}
     return report
+
+
+def _breakdown_row(preds: Predictions, videos: set[str], labels: Labels) -> dict:
+    sub = _report(_subset(preds, videos), len(labels.actions), labels.hand_types)
+    return {"videos": sub.videos, **sub.summary()}
 
 
 def _video_targets(preds: Predictions) -> tuple[list[str], list[int]]:
@@ -392,6 +406,13 @@ def report_markdown(report: EvalReport, title: str = "fhtp-eval") -> str:
                      f"{_num(m.root_aligned.epe_mean_mm)} | {_num(m.root_aligned.auc, 3)} |")
     lines += _breakdown_markdown(report.joints2d)
     lines += _hand_type_markdown(report.hand_type_confusion, report.hand_type_names)
+    if report.per_subject:
+        lines += ["", "| subject | videos | action, per video (%) | object (%) | hand type (%) | MEPE (mm) | "
+                  "MEPE-RA (mm) | 2D (px at 480 wide) |", "|---|---|---|---|---|---|---|---|"]
+        for name, row in report.per_subject.items():
+            lines.append(f"| {name} | {row['videos']} | {_pct(row['action_video_acc'])} | {_pct(row['object_acc'])} | "
+                         f"{_pct(row['hand_type_acc'])} | {_num(row['mepe_mm'])} | {_num(row['mepe_ra_mm'])} | "
+                         f"{_num(row['mean_2d_err_px'])} |")
     if report.per_action:
         lines += ["", "| action | videos | video acc (%) | window acc (%) | hand-type acc (%) | MEPE (mm) |",
                   "|---|---|---|---|---|---|"]

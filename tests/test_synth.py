@@ -51,6 +51,19 @@ def test_extra_training_subjects_leave_the_benchmark_subjects_byte_identical(fph
     assert f"Subject_{n + 1}/" in split[0] and f"Subject_{n + 1}/" not in split[1]
 
 
+def test_a_skin_tone_override_changes_that_subjects_frames_and_nothing_else(fpha_tree, tmp_path):
+    darkest = len(SKIN_TONES) - 1
+    assert skin_tone_for(FPHA_ARGS["seed"], 1) != darkest  # so the override changes something
+    probe = tmp_path / "probe"
+    summary = generate(SynthConfig(out=str(probe), skin_tones=((1, darkest),), **FPHA_ARGS))
+    a, b = _files(fpha_tree), _files(probe)
+    assert a.keys() == b.keys()
+    changed = {k for k in a if a[k] != b[k]}
+    assert changed and all(k.startswith("Video_files/Subject_1/") or k.startswith("synth_summary.") for k in changed)
+    assert summary["skin_tones"] == {"1": darkest}
+    assert json.loads(a["synth_summary.json"])["skin_tones"] == {}
+
+
 @pytest.mark.parametrize("seed", [0, 1, 7])
 def test_every_six_subjects_have_every_skin_tone(seed):
     """Subjects 1-6 and 7-12 each cover the palette, so the default benchmark's 9 training
@@ -193,6 +206,10 @@ def test_cli_writes_a_tree_and_reports_throughput(tmp_path):
     (["--actions", "juggle"], "unknown action 'juggle'"),
     (["--subjects", "3", "--val-subjects", "2"], "--val-subjects 2: must be between 0 and"),
     (["--extra-train-subjects", "-1"], "--extra-train-subjects -1: must be 0 or more"),
+    (["--skin-tone", "5"], "expected SUBJECT=TONE"),
+    (["--skin-tone", "7=2"], "--skin-tone 7=2: subject 7 is not one of 1..6"),
+    (["--skin-tone", "2=6"], "--skin-tone 2=6: tone must be 0 (lightest) .. 5 (darkest)"),
+    (["--skin-tone", "2=1", "--skin-tone", "2=3"], "a subject is given more than once"),
 ])
 def test_cli_rejects_bad_options_with_one_line(tmp_path, args, message):
     r = CliRunner().invoke(synth_main, ["--format", "fpha", "--out", str(tmp_path / "x"), *args])

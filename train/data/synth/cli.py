@@ -23,6 +23,17 @@ def _size(ctx, param, value):
     return (w, h)
 
 
+def _skin_tones(ctx, param, values) -> tuple[tuple[int, int], ...]:
+    pairs = []
+    for value in values:
+        try:
+            subject, tone = (int(v) for v in value.split("="))
+        except ValueError:
+            raise click.BadParameter(f"{value!r}: expected SUBJECT=TONE, e.g. 5=2") from None
+        pairs.append((subject, tone))
+    return tuple(pairs)
+
+
 @click.command("fhtp-synth", cls=FhtpCommand)
 @click.option("--format", "fmt", type=click.Choice(["fpha", "h2o"]), required=True, help="On-disk layout to write.")
 @click.option("--out", type=click.Path(file_okay=False), required=True, help="Output folder (must be empty or absent).")
@@ -35,6 +46,9 @@ def _size(ctx, param, value):
 @click.option("--extra-train-subjects", type=int, default=0, show_default=True,
               help="More training subjects, numbered after --subjects; the validation and test subjects and "
                    "every sequence of the first --subjects stay exactly as without them.")
+@click.option("--skin-tone", "skin_tones", multiple=True, callback=_skin_tones, metavar="SUBJECT=TONE",
+              help="Render SUBJECT's skin in tone TONE (0 lightest .. 5 darkest) and change nothing else: a probe "
+                   "of one tone, not a benchmark (repeatable).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Same seed, same bytes.")
 @click.option("--sequences-per-action", type=int, default=4, show_default=True, help="Sequences per action and subject.")
 @click.option("--frame-size", callback=_size, default=None,
@@ -46,14 +60,15 @@ def _size(ctx, param, value):
 @click.option("--workers", type=int, default=1, show_default=True, help="Parallel processes (output does not depend on it).")
 @click.option("--overwrite", is_flag=True, help="Replace a non-empty output folder.")
 @click.option("--quiet", is_flag=True, help="No progress output.")
-def main(fmt, out, subjects, test_subjects, val_subjects, extra_train_subjects, seed, sequences_per_action, frame_size, actions, duration_scale,
-         jpeg_quality, workers, overwrite, quiet):
+def main(fmt, out, subjects, test_subjects, val_subjects, extra_train_subjects, skin_tones, seed, sequences_per_action, frame_size,
+         actions, duration_scale, jpeg_quality, workers, overwrite, quiet):
     """Generate subjects x actions x sequences with full ground truth (3D joints, actions,
     objects, per-frame hand types) in the real datasets' layouts, plus hand-type labels
     in both formats and synth_summary.{json,md}."""
     cfg = SynthConfig(format=fmt, out=out, subjects=subjects if subjects is not None else (6 if fmt == "fpha" else 4),
                       test_subjects=test_subjects, val_subjects=val_subjects,
-                      extra_train_subjects=extra_train_subjects, sequences_per_action=sequences_per_action, seed=seed,
+                      extra_train_subjects=extra_train_subjects, skin_tones=skin_tones,
+                      sequences_per_action=sequences_per_action, seed=seed,
                       frame_size=frame_size, actions=tuple(a.strip() for a in actions.split(",") if a.strip()) if actions else None,
                       duration_scale=duration_scale, jpeg_quality=jpeg_quality, workers=max(1, workers))
     t0 = time.perf_counter()

@@ -58,6 +58,9 @@ class SynthConfig:
     frame_size: tuple[int, int] | None = None  # None: the dataset's native size
     actions: tuple[str, ...] | None = None  # a subset of ACTIONS by name
     duration_scale: float = 1.0  # <1: shorter sequences (tests)
+    # (subject, tone) pairs: these subjects' skin in SKIN_TONES[tone], every other draw unchanged
+    # (a probe of how a model copes with one tone, e.g. a test subject in another tone)
+    skin_tones: tuple[tuple[int, int], ...] = ()
     jpeg_quality: int = 90
     workers: int = 1
 
@@ -75,6 +78,13 @@ class SynthConfig:
                              f"({self.subjects - nt - 1}): at least one subject must stay for training")
         if self.extra_train_subjects < 0:
             raise SynthError(f"--extra-train-subjects {self.extra_train_subjects}: must be 0 or more")
+        for subject, tone in self.skin_tones:
+            if not 1 <= subject <= self.all_subjects:
+                raise SynthError(f"--skin-tone {subject}={tone}: subject {subject} is not one of 1..{self.all_subjects}")
+            if not 0 <= tone < len(SKIN_TONES):
+                raise SynthError(f"--skin-tone {subject}={tone}: tone must be 0 (lightest) .. {len(SKIN_TONES) - 1} (darkest)")
+        if len({subject for subject, _ in self.skin_tones}) != len(self.skin_tones):
+            raise SynthError("--skin-tone: a subject is given more than once")
         if self.sequences_per_action < 1:
             raise SynthError("--sequences-per-action must be at least 1")
         if self.frame_size is not None and (self.frame_size[0] < 32 or self.frame_size[1] < 32):
@@ -171,6 +181,8 @@ def sequence_rng(cfg: SynthConfig, job: Job) -> np.random.Generator:
 
 def simulate(cfg: SynthConfig, job: Job, skin_tone: int | None = None) -> tuple[SequenceSim, np.random.Generator]:
     rng = sequence_rng(cfg, job)
+    if skin_tone is None:
+        skin_tone = dict(cfg.skin_tones).get(job.subject)
     subject = subject_for(cfg.seed, job.subject, skin_tone)
     if cfg.duration_scale != 1.0:
         subject = Subject(subject.index, subject.shape, subject.skin, subject.sleeve, subject.speed / cfg.duration_scale,
@@ -426,6 +438,7 @@ def _summary(cfg: SynthConfig, results: list[SeqResult], names: list[str]) -> di
         "test_subjects": list(range(test_from, cfg.subjects + 1)),
         "val_subjects": cfg.val_subject_ids,
         "extra_train_subjects": list(range(cfg.subjects + 1, cfg.all_subjects + 1)),
+        "skin_tones": {str(subject): tone for subject, tone in cfg.skin_tones},  # overridden ones only
         "sequences_per_action": cfg.sequences_per_action,
         "frame_size": list(cfg.size),
         "native_size": [cfg.native["width"], cfg.native["height"]],

@@ -179,11 +179,9 @@ def sequence_rng(cfg: SynthConfig, job: Job) -> np.random.Generator:
     return np.random.default_rng([cfg.seed, job.subject, action_id, job.index, 31])
 
 
-def simulate(cfg: SynthConfig, job: Job, skin_tone: int | None = None) -> tuple[SequenceSim, np.random.Generator]:
+def simulate(cfg: SynthConfig, job: Job) -> tuple[SequenceSim, np.random.Generator]:
     rng = sequence_rng(cfg, job)
-    if skin_tone is None:
-        skin_tone = dict(cfg.skin_tones).get(job.subject)
-    subject = subject_for(cfg.seed, job.subject, skin_tone)
+    subject = subject_for(cfg.seed, job.subject, dict(cfg.skin_tones).get(job.subject))
     if cfg.duration_scale != 1.0:
         subject = Subject(subject.index, subject.shape, subject.skin, subject.sleeve, subject.speed / cfg.duration_scale,
                           subject.style, subject.camera_offset)

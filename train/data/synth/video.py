@@ -39,8 +39,11 @@ def write_sample_video(out: str | Path, actions: tuple[str, ...], seed: int = 1,
     Returns the frame count."""
     if skin_tone is not None and not 0 <= skin_tone < len(SKIN_TONES):
         raise SynthError(f"skin tone {skin_tone}: must be 0-{len(SKIN_TONES) - 1} (lightest to darkest)")
-    cfg = SynthConfig(format="fpha", seed=seed, actions=tuple(actions), frame_size=size,
-                      duration_scale=duration_scale).validate()
+    # The subject's tone through the generator's own override (cfg.skin_tones), as fhtp-synth's
+    # --skin-tone; the config counts at least `subject` subjects so that the override names one.
+    cfg = SynthConfig(format="fpha", subjects=max(SynthConfig.subjects, subject), seed=seed, actions=tuple(actions),
+                      frame_size=size, duration_scale=duration_scale,
+                      skin_tones=() if skin_tone is None else ((subject, skin_tone),)).validate()
     out = Path(out)
     if out.suffix.lower() not in (".mp4", ".avi"):
         raise SynthError(f"{out}: the sample video must be .mp4 or .avi")
@@ -54,7 +57,7 @@ def write_sample_video(out: str | Path, actions: tuple[str, ...], seed: int = 1,
     rows: list[dict] = []
     try:
         for a, spec in enumerate(cfg.action_specs):
-            sim, rng = simulate(cfg, Job(subject, a, 0), skin_tone)
+            sim, rng = simulate(cfg, Job(subject, a, 0))
             renderer = SequenceRenderer(sim, K, size[0], size[1], rng)
             for f in range(sim.num_frames):
                 writer.write(cv2.cvtColor(renderer.render(f), cv2.COLOR_RGB2BGR))

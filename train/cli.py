@@ -64,6 +64,9 @@ def _device(name: str):
               help="How many of the epochs are the single-frame stage that comes first (default: the preset's).")
 @click.option("--heatmap-weight", type=click.FloatRange(min=0),
               help="Weight of the training-only joint-heatmap head's loss (0 = no head; never exported).")
+@click.option("--skin-tone-augment", "skin_tone_prob", type=click.FloatRange(min=0, max=1),
+              help="Share of the training clips whose hand is re-coloured to another skin tone of the generator "
+                   "(--data synth only; default: the preset's, 0 = off).")
 @click.option("--seed", type=int, help="Seed of initialisation, data order and augmentation.")
 @click.option("--threads", type=click.IntRange(min=1),
               help="CPU threads per process for PyTorch (default: its own choice, every core; on cores shared "
@@ -71,7 +74,7 @@ def _device(name: str):
 @click.option("--no-progress", is_flag=True, help="No progress bar (one line per epoch still).")
 def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batch_size, lr, lr_step_epochs, lr_gamma,
                grad_clip_norm, workers, cache_dir, text_cache_dir, hand_type_labels, device, amp, channels_last,
-               frame_epochs, heatmap_weight, seed, threads, no_progress):
+               frame_epochs, heatmap_weight, skin_tone_prob, seed, threads, no_progress):
     """Train an FHTP model; writes config.json, metrics.jsonl, best/last checkpoints into --out.
 
     Training settings are the preset's (paper: Adam, lr 3e-5 /10 every 15 epochs, 45 epochs,
@@ -90,7 +93,7 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
     cli_train = dict(epochs=epochs, batch_size=batch_size, lr=lr, lr_step_epochs=lr_step_epochs, lr_gamma=lr_gamma,
                      grad_clip_norm=grad_clip_norm, workers=workers, seed=seed,
                      amp=amp, channels_last=channels_last, frame_epochs=frame_epochs,
-                     heatmap_weight=heatmap_weight)
+                     heatmap_weight=heatmap_weight, skin_tone_prob=skin_tone_prob)
     _set_threads(threads)
     if resume:
         if overrides:
@@ -130,7 +133,7 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
 
     ctx = _device(device)
     try:
-        prepared = prepare_data(spec, cfg, list(overrides), seed=train_cfg.seed)
+        prepared = prepare_data(spec, cfg, list(overrides), seed=train_cfg.seed, skin_tone_prob=train_cfg.skin_tone_prob)
         if resume:
             if _label_sizes(prepared.cfg) != _label_sizes(cfg):
                 raise ConfigError(f"{spec.root}: the data's label spaces {_label_sizes(prepared.cfg)} differ from "

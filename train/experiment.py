@@ -33,12 +33,14 @@ class DataSpec:
         return asdict(self)
 
 
-def open_split(spec: DataSpec, split: str, cfg: FHTPConfig, taxonomy: Taxonomy, *, training: bool, seed: int = 0):
-    """The data layer's dataset for one split (see the clip-batch contract)."""
+def open_split(spec: DataSpec, split: str, cfg: FHTPConfig, taxonomy: Taxonomy, *, training: bool, seed: int = 0,
+               augment=None):
+    """The data layer's dataset for one split (see the clip-batch contract); augment: an
+    AugmentConfig for a training split (None: the default)."""
     from .data.dataset import open_dataset
 
     return open_dataset(spec.data, spec.root, split, cfg, training=training, cache_dir=spec.cache_dir, seed=seed,
-                        taxonomy=taxonomy, hand_type_labels=spec.hand_type_labels)
+                        taxonomy=taxonomy, hand_type_labels=spec.hand_type_labels, augment=augment)
 
 
 def data_facts(dataset, taxonomy: Taxonomy) -> dict[str, int]:
@@ -70,8 +72,10 @@ class Prepared:
     val_note: str | None = None  # why there is no validation split (a tree without one), for the log
 
 
-def prepare_data(spec: DataSpec, cfg: FHTPConfig, overrides: list[str], seed: int = 0, with_val: bool = True) -> Prepared:
-    """Fit the config's label spaces to the dataset, then open its train (and val) split.
+def prepare_data(spec: DataSpec, cfg: FHTPConfig, overrides: list[str], seed: int = 0, with_val: bool = True,
+                 skin_tone_prob: float = 0.0) -> Prepared:
+    """Fit the config's label spaces to the dataset, then open its train (and val) split
+    (skin_tone_prob: the training split's skin re-colouring, TrainConfig.skin_tone_prob).
     A tree without a validation split (fhtp-synth with no subject to spare) trains without
     one: val_set None and val_note says why."""
     from .data.dataset import NoValidationSplit, describe_dataset
@@ -79,7 +83,10 @@ def prepare_data(spec: DataSpec, cfg: FHTPConfig, overrides: list[str], seed: in
     taxonomy = load_taxonomy(cfg.taxonomy)
     info = describe_dataset(spec.data, spec.root, taxonomy)
     fitted = fit_config_to_data(cfg, data_facts(info, taxonomy), user_set_keys(overrides), spec.root)
-    train_set = open_split(spec, "train", fitted, taxonomy, training=True, seed=seed)
+    from .data.augment import AugmentConfig
+
+    train_set = open_split(spec, "train", fitted, taxonomy, training=True, seed=seed,
+                           augment=AugmentConfig(skin_tone_prob=skin_tone_prob))
     val_set, val_note = None, None
     if with_val:
         try:

@@ -42,6 +42,9 @@ class TrainConfig:
     # > 0: the training-only joint-heatmap head (fhtp.train.heatmap) on the backbone's
     # stride-16 map, its loss weighted by this; never exported.
     heatmap_weight: float = 0.0
+    # Share of the training clips whose hands are re-coloured to another of the generator's
+    # skin tones (fhtp.train.data.augment; a generated tree only); 0 = off.
+    skin_tone_prob: float = 0.0
     weight_decay: float = 0.0
     grad_clip_norm: float = 1.0  # max global L2 norm of the gradients; 0 turns clipping off
     workers: int = 2  # DataLoader worker processes per rank
@@ -72,6 +75,7 @@ class TrainConfig:
         need(0 <= self.frame_epochs < self.epochs, "frame_epochs", "must be >= 0 and below epochs")
         need(self.frame_batch_size >= 1, "frame_batch_size", "must be at least 1")
         need(self.heatmap_weight >= 0, "heatmap_weight", "must be >= 0 (0 = off)")
+        need(0 <= self.skin_tone_prob <= 1, "skin_tone_prob", "must be in [0, 1] (0 = off)")
         return self
 
     def to_dict(self) -> dict:

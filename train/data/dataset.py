@@ -32,7 +32,8 @@ every frame's hand type is -1.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+import re
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -44,7 +45,8 @@ from fhtp.models.config import FHTPConfig
 from fhtp.models.taxonomy import Taxonomy, load_taxonomy
 
 from . import fpha, h2o
-from .augment import AugmentConfig, augment_frames, augment_intrinsics, sample_augment
+from .augment import (AugmentConfig, SkinColour, augment_frames, augment_intrinsics, hand_masks, sample_augment,
+                      sample_skin_gain)
 from .cache import FrameSource
 from .clips import clip_positions, covering_starts, random_start
 from .hand_type_labels import read_hand_type_labels
@@ -114,7 +116,8 @@ class ClipDataset(Dataset):
 
     def __init__(self, records: list[SequenceRecord], info: DatasetInfo, cfg: FHTPConfig, *, training: bool,
                  cache_dir: str | Path | None = None, seed: int = 0, augment: AugmentConfig | None = None,
-                 eval_stride: int | None = None, gaps: GapLog | None = None):
+                 eval_stride: int | None = None, gaps: GapLog | None = None,
+                 skin: dict[str, SkinColour] | None = None, skin_tones: tuple = ()):
         self.records = records
         self.info = info
         self.labels = info.labels
@@ -126,6 +129,13 @@ class ClipDataset(Dataset):
         self.seed = int(seed)
         self.epoch = 0
         self.augment = (augment or AugmentConfig()) if training else None
+        # Per subject, for the skin re-colouring (a generated tree's; {} elsewhere), and the
+        # tones it re-colours to.
+        self.skin = dict(skin or {})
+        self.skin_tones = tuple(skin_tones)
+        if self.augment is not None and self.augment.skin_tone_prob > 0 and not (self.skin and self.skin_tones):
+            raise DataError("skin_tone_prob > 0 needs the subjects' skin colours, which only a tree written by "
+                            "fhtp-synth (--data synth) records; set it to 0 for this data")
         self.source = FrameSource(cfg.input_size, cache_dir)
         self.cache_dir = cache_dir
         self.gaps = gaps or GapLog()
@@ -137,7 +147,8 @@ class ClipDataset(Dataset):
         once per epoch, augmented on its own; the single-frame training stage's dataset."""
         cfg = self.cfg.replace(clip_length=1, segment_length=1)
         return ClipDataset(self.records, self.info, cfg, training=True, cache_dir=self.cache_dir, seed=self.seed,
-                           augment=self.augment, gaps=self.gaps, eval_stride=self.cfg.spacing)
+                           augment=self.augment, gaps=self.gaps, eval_stride=self.cfg.spacing,
+                           skin=self.skin, skin_tones=self.skin_tones)
 
     def set_epoch(self, epoch: int) -> None:
         """Training windows and augmentation depend on the epoch: call before each epoch."""
@@ -166,9 +177,13 @@ class ClipDataset(Dataset):
         frames[:n] = self.source.frames(rec, pos[:n])
         img_w, img_h = rec.image_size
         Kin = np.diag([W / img_w, H / img_h, 1.0]) @ rec.intrinsics
+        aug = None
         if rng is not None:
             aug = sample_augment(rng, self.augment, W, H)
-            frames = augment_frames(frames, aug, n)
+            skin = self.skin.get(rec.subject)
+            gain = sample_skin_gain(rng, self.augment, skin, self.skin_tones)
+            if gain is not None:
+                aug = replace(aug, skin_gain=gain, skin_rgb=skin.rgb)
             Kin = augment_intrinsics(Kin, aug)
         J = 21 * self.num_hands
         j3 = np.zeros((K, J, 3), np.float32)
@@ -187,6 +202,11 @@ class ClipDataset(Dataset):
         obj[:n] = rec.object[p]
         fid[:n] = rec.frame_ids[p]
         j2 = project(j3, Kin)
+        if aug is not None:
+            masks = None
+            if aug.skin_gain is not None:
+                masks = hand_masks(j2, j3, jv, Kin, n, H, W, self.skin[rec.subject].joint_radii_m)
+            frames = augment_frames(frames, aug, n, masks)
         mask = np.repeat(jv, 21, axis=1)
         j2[~mask] = 0.0
         j3[~mask] = 0.0
@@ -240,8 +260,26 @@ def open_dataset(data: str, root: str | Path, split: str, cfg: FHTPConfig, *, tr
         _, records = fpha.load_fpha(root, split, types, gaps, val_subjects)
     else:
         _, records = h2o.load_h2o(root, split, _h2o_labels(meta), types, gaps)
+    skin, tones = synth_skin_colours(meta, records) if meta is not None else ({}, ())
     return ClipDataset(records, info, cfg, training=training, cache_dir=cache_dir, seed=seed, augment=augment,
-                       eval_stride=eval_stride, gaps=gaps)
+                       eval_stride=eval_stride, gaps=gaps, skin=skin, skin_tones=tones)
+
+
+def synth_skin_colours(meta: dict, records: list[SequenceRecord]) -> tuple[dict[str, SkinColour], tuple]:
+    """({subject name: its skin colour and hand radii}, the generator's skin tones) of a
+    generated tree, from the generator's own subjects (its seed and any --skin-tone overrides
+    in the summary)."""
+    from .synth.generate import subject_for
+    from .synth.render import joint_radii
+    from .synth.scene import SKIN_TONES
+
+    overrides = {int(k): int(v) for k, v in (meta.get("skin_tones") or {}).items()}
+    out = {}
+    for name in sorted({r.subject for r in records}):
+        index = int(re.search(r"(\d+)$", name).group(1))
+        subject = subject_for(int(meta["seed"]), index, overrides.get(index))
+        out[name] = SkinColour(tuple(subject.skin), tuple(float(r) for r in joint_radii(subject.shape.radii())))
+    return out, SKIN_TONES
 
 
 def no_validation_message(root: Path, meta: dict) -> str:

@@ -445,7 +445,7 @@ class SequenceRenderer:
         view_dir = view_dir / np.linalg.norm(view_dir)
         dorsal_visible = float(R[:, 2] @ view_dir) < 0  # the palm normal points away from the camera
         L = self.light.direction
-        rad_joint = _joint_radii(hand.radii)
+        rad_joint = joint_radii(hand.radii)
         rad_px = fx * rad_joint / z
         fixed = _fix(uv).reshape(-1, 2)
         base_tone = self.shade(skin, 0.7 * view_dir + 0.3 * L)
@@ -615,7 +615,7 @@ BOX_FACES = (((0, 1, 2, 3), 2, -1.0), ((4, 5, 6, 7), 2, 1.0), ((0, 1, 5, 4), 1, 
 SHADOW_BOX = np.array([[dx, dy, dz] for dx in (-1, 1) for dy in (-1, 1) for dz in (-1, 0)], float)
 
 
-def _joint_radii(radii: np.ndarray) -> np.ndarray:
+def joint_radii(radii: np.ndarray) -> np.ndarray:
     """(21,) capsule radius at each joint from the (5, 3) bone radii."""
     r = np.zeros(21)
     r[0] = 0.02

@@ -181,7 +181,7 @@ def recolour_skin(frames: np.ndarray, masks: np.ndarray, gain: tuple[float, floa
     px = frames[:n][where].astype(np.float32)  # (P, 3) only the pixels the masks touch
     chroma = px / (px.sum(axis=-1, keepdims=True) + 1.0)
     albedo = np.asarray(skin_rgb, np.float32) / max(float(sum(skin_rgb)), 1.0)
-    core = (w > 0.99) & (np.abs(chroma - albedo).sum(axis=-1) < 2 * _CHROMA_TOL)
+    core = (w > 0.99) & (np.abs(chroma - albedo).sum(axis=-1) < _CHROMA_TOL)
     ref = np.median(chroma[core], axis=0) if core.sum() >= 8 else albedo
     # Highlights mix the skin with white: measured from the nearest point of the first part
     # of the line from the skin's chromaticity to grey's.

@@ -95,6 +95,22 @@ def test_fhtp_train_resume_extends_the_run(trained_run, tmp_path):
     assert [line["epoch"] for line in lines] == [1, 2, 3]
 
 
+def test_a_resume_with_another_training_setting_names_its_option(trained_run):
+    result = CliRunner().invoke(train_main, ["--out", str(trained_run), "--resume", "--skin-tone-augment", "0.5"])
+    assert result.exit_code == 2
+    assert result.output.strip().splitlines() == [
+        f"fhtp-train: error: --skin-tone-augment 0.5: the run in {trained_run} was trained with skin_tone_prob=0.0; "
+        "--resume keeps the run's training settings (only --epochs may change)"]
+
+
+def test_skin_recolouring_on_the_real_fpha_layout_is_one_line(tree, tmp_path):
+    result = CliRunner().invoke(train_main, ["--preset", "tiny", "--data", "fpha", "--root", str(tree), "--out",
+                                             str(tmp_path / "r"), "--skin-tone-augment", "0.5", "--set", "text_encoder=onehot"])
+    assert result.exit_code == 1
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and "--skin-tone-augment" in lines[0] and "fhtp-synth" in lines[0]
+
+
 def test_fhtp_eval_reports_json_markdown_and_plots(trained_run, tree, tmp_path):
     result = CliRunner().invoke(eval_main, [str(trained_run / "best.safetensors"), "--data", "synth", "--root", str(tree),
                                             "--split", "test", "--out", str(tmp_path), "--per-action", "--workers", "0",

@@ -37,6 +37,14 @@ def _device(name: str):
         raise FhtpError(str(e)) from None
 
 
+def _option_name(param: str) -> str:
+    """The current command's option for a parameter name (skin_tone_prob -> --skin-tone-augment)."""
+    for p in click.get_current_context().command.params:
+        if p.name == param and p.opts:
+            return max(p.opts, key=len)
+    return f"--{param.replace('_', '-')}"
+
+
 # ---------------------------------------------------------------------- fhtp-train
 @click.command("fhtp-train", cls=FhtpCommand)
 @click.option("--preset", type=click.Choice(available_presets()), help="Model preset (required unless --resume).")
@@ -107,7 +115,7 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
         differing = [k for k, v in cli_train.items() if v is not None and k != "epochs" and v != getattr(saved_train, k)]
         if differing:
             k = differing[0]
-            raise click.UsageError(f"--{k.replace('_', '-')} {cli_train[k]}: the run in {run_dir} was trained with "
+            raise click.UsageError(f"{_option_name(k)} {cli_train[k]}: the run in {run_dir} was trained with "
                                    f"{k}={getattr(saved_train, k)}; --resume keeps the run's training settings "
                                    f"(only --epochs may change)")
         train_cfg = saved_train.replace(epochs=epochs)

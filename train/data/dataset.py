@@ -134,8 +134,9 @@ class ClipDataset(Dataset):
         self.skin = dict(skin or {})
         self.skin_tones = tuple(skin_tones)
         if self.augment is not None and self.augment.skin_tone_prob > 0 and not (self.skin and self.skin_tones):
-            raise DataError("skin_tone_prob > 0 needs the subjects' skin colours, which only a tree written by "
-                            "fhtp-synth (--data synth) records; set it to 0 for this data")
+            raise DataError("skin re-colouring (fhtp-train --skin-tone-augment, skin_tone_prob) needs the subjects' "
+                            "skin colours, which only a tree written by fhtp-synth records (--data synth); drop it for "
+                            "this data")
         self.source = FrameSource(cfg.input_size, cache_dir)
         self.cache_dir = cache_dir
         self.gaps = gaps or GapLog()

@@ -162,7 +162,11 @@ def hand_masks(joints2d: np.ndarray, joints3d_m: np.ndarray, joints_valid: np.nd
                     e = np.round([end[0] / end[2] * K[0, 0] + K[0, 2], end[1] / end[2] * K[1, 1] + K[1, 2]])
                     thick = max(1, int(round(2 * r_px[0])))
                     cv2.line(m, tuple(int(v) for v in P[0]), (int(e[0]), int(e[1])), 1.0, thick)
-        cv2.GaussianBlur(m, (0, 0), 0.8, dst=m)
+        ys, xs = np.nonzero(m.any(axis=1))[0], np.nonzero(m.any(axis=0))[0]
+        if len(ys):  # blur the hands' box alone (grown past the kernel's reach): the same values, less work
+            y0, y1, x0, x1 = max(0, ys[0] - 4), min(height, ys[-1] + 5), max(0, xs[0] - 4), min(width, xs[-1] + 5)
+            box = m[y0:y1, x0:x1]
+            cv2.GaussianBlur(box, (0, 0), 0.8, dst=box)
     return masks
 
 
@@ -174,11 +178,14 @@ def recolour_skin(frames: np.ndarray, masks: np.ndarray, gain: tuple[float, floa
     chromaticity under the clip's light: the median over the masks' cores of the pixels
     near the albedo's."""
     n = len(masks)
-    where = masks > 0.01
-    if not where.any():
+    touched = masks > 0.01
+    rows, cols = np.nonzero(touched.any(axis=(0, 2)))[0], np.nonzero(touched.any(axis=(0, 1)))[0]
+    if not len(rows):
         return
-    w = masks[where]
-    px = frames[:n][where].astype(np.float32)  # (P, 3) only the pixels the masks touch
+    box = (slice(None), slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))  # the masks' box, all frames
+    view, where = frames[:n][box], touched[box]
+    w = masks[box][where]
+    px = view[where].astype(np.float32)  # (P, 3) only the pixels the masks touch
     chroma = px / (px.sum(axis=-1, keepdims=True) + 1.0)
     albedo = np.asarray(skin_rgb, np.float32) / max(float(sum(skin_rgb)), 1.0)
     core = (w > 0.99) & (np.abs(chroma - albedo).sum(axis=-1) < _CHROMA_TOL)
@@ -191,5 +198,4 @@ def recolour_skin(frames: np.ndarray, masks: np.ndarray, gain: tuple[float, floa
     near = np.clip((_CHROMA_TOL - dist) / (_CHROMA_TOL / 2), 0.0, 1.0)
     px *= 1.0 + (w * near)[:, None] * (np.asarray(gain, np.float32) - 1.0)
     np.clip(px, 0, 255, out=px)
-    view = frames[:n]
     view[where] = np.round(px).astype(np.uint8)

@@ -33,20 +33,22 @@ demo:
 
 # `make demo-model`: rebuild the demo model (its recipe and seed) and the sample clip, then the figures
 # in docs/ (learning curves, a contact sheet of the demo clip with predictions drawn).
-# The benchmark's 6 subjects (test 5-6, validation 4) plus 6 extra training subjects, then the
-# tiny preset's recipe (fhtp.train.optim.TRAIN_PRESETS, in its NCHW layout) on two threads; on
+# The benchmark's 6 subjects (test 5-6, validation 4) plus 12 extra training subjects, then the
+# tiny preset (fhtp.train.optim.TRAIN_PRESETS, in its NCHW layout) for 4 single-frame and 3 clip
+# epochs with half the training clips' hands re-coloured to another skin tone, on two threads; on
 # cores shared with other jobs pass THREADS=1, which is faster there. The regenerated tree's files
-# are new, so its old frame cache (17 GB) is deleted rather than left beside the new one. Its
-# measured time on each machine: README, "Results on the generated benchmark".
+# are new, so its old frame cache (22 GB) is deleted rather than left beside the new one. Its
+# measured time on each machine: README, "Results on the generated benchmark" (on the slower AMD
+# machine it needs more than one 90-minute stretch: `make demo-model-resume` finishes it).
 THREADS ?= 2
 DEMO_DATA ?= runs/demo-data
 DEMO_RUN ?= runs/demo-model
 demo-model: venv
-	$(VENV)/bin/fhtp-synth --format fpha --out $(DEMO_DATA) --subjects 6 --test-subjects 2 --extra-train-subjects 6 \
+	$(VENV)/bin/fhtp-synth --format fpha --out $(DEMO_DATA) --subjects 6 --test-subjects 2 --extra-train-subjects 12 \
 		--sequences-per-action 5 --frame-size 480x270 --seed 0 --workers 2 --overwrite
 	rm -rf $(DEMO_RUN) $(DEMO_DATA)-cache
 	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(DEMO_DATA) --cache-dir $(DEMO_DATA)-cache \
-		--out $(DEMO_RUN) --seed 0 --threads $(THREADS) --no-progress
+		--out $(DEMO_RUN) --seed 0 --epochs 7 --frame-epochs 4 --skin-tone-augment 0.5 --threads $(THREADS) --no-progress
 	$(MAKE) demo-bundle
 
 # `make demo-model-resume`: finish a `make demo-model` whose training was cut short (a session that

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from data_fixtures import FPHA_ARGS, H2O_ARGS, copy_tree, make_tree, small_cfg
+from data_fixtures import FPHA_ARGS, copy_tree, make_tree, small_cfg
 
 from fhtp.models.checkpoint import Labels
 from fhtp.models.taxonomy import load_taxonomy
@@ -21,16 +21,6 @@ from fhtp.train.data.sequences import DataError, SequenceRecord
 KEYS = {"frames": torch.uint8, "valid": torch.bool, "intrinsics": torch.float32, "joints2d": torch.float32,
         "joints3d": torch.float32, "joints_valid": torch.bool, "object": torch.int64, "hand_type": torch.int64,
         "action": torch.int64, "frame_index": torch.int64}
-
-
-@pytest.fixture(scope="module")
-def fpha_tree(tmp_path_factory):
-    return make_tree(tmp_path_factory, "fpha", **FPHA_ARGS)
-
-
-@pytest.fixture(scope="module")
-def h2o_tree(tmp_path_factory):
-    return make_tree(tmp_path_factory, "h2o", **H2O_ARGS)
 
 
 @pytest.mark.parametrize("data,hands", [("fpha", 1), ("h2o", 2)])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from data_fixtures import FPHA_ARGS, H2O_ARGS, make_tree, small_cfg
+from data_fixtures import small_cfg
 
 from fhtp.models.checkpoint import Labels
 from fhtp.models.taxonomy import load_taxonomy
@@ -17,16 +17,6 @@ from fhtp.train.data.synth.scene import SKIN_TONES
 # No photometric change and no blur: what differs between two draws is the re-colouring alone.
 NEUTRAL = dict(brightness=0.0, contrast=0.0, saturation=0.0, hue_deg=0.0, blur_prob=0.0)
 RADII = tuple([0.02] + [0.01] * 20)
-
-
-@pytest.fixture(scope="module")
-def fpha_tree(tmp_path_factory):
-    return make_tree(tmp_path_factory, "fpha", **FPHA_ARGS)
-
-
-@pytest.fixture(scope="module")
-def h2o_tree(tmp_path_factory):
-    return make_tree(tmp_path_factory, "h2o", **H2O_ARGS)
 
 
 def test_the_gain_takes_the_skin_to_another_tone_of_the_palette():

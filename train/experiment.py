@@ -78,13 +78,12 @@ def prepare_data(spec: DataSpec, cfg: FHTPConfig, overrides: list[str], seed: in
     (skin_tone_prob: the training split's skin re-colouring, TrainConfig.skin_tone_prob).
     A tree without a validation split (fhtp-synth with no subject to spare) trains without
     one: val_set None and val_note says why."""
+    from .data.augment import AugmentConfig
     from .data.dataset import NoValidationSplit, describe_dataset
 
     taxonomy = load_taxonomy(cfg.taxonomy)
     info = describe_dataset(spec.data, spec.root, taxonomy)
     fitted = fit_config_to_data(cfg, data_facts(info, taxonomy), user_set_keys(overrides), spec.root)
-    from .data.augment import AugmentConfig
-
     train_set = open_split(spec, "train", fitted, taxonomy, training=True, seed=seed,
                            augment=AugmentConfig(skin_tone_prob=skin_tone_prob))
     val_set, val_note = None, None

@@ -5,13 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from data_fixtures import small_cfg
+from data_fixtures import FPHA_ARGS, small_cfg
 
 from fhtp.models.checkpoint import Labels
 from fhtp.models.taxonomy import load_taxonomy
 from fhtp.train.data.augment import AugmentConfig, SkinColour, hand_masks, recolour_skin, sample_skin_gain
 from fhtp.train.data.dataset import ClipDataset, DatasetInfo, open_dataset
 from fhtp.train.data.sequences import DataError
+from fhtp.train.data.synth.generate import skin_tone_for
 from fhtp.train.data.synth.scene import SKIN_TONES
 
 # No photometric change and no blur: what differs between two draws is the re-colouring alone.
@@ -20,7 +21,7 @@ RADII = tuple([0.02] + [0.01] * 20)
 
 
 def test_the_gain_takes_the_skin_to_another_tone_of_the_palette():
-    skin = SkinColour(SKIN_TONES[2], RADII)
+    skin = SkinColour(SKIN_TONES[2], 2, RADII)
     cfg = AugmentConfig(skin_tone_prob=1.0)
     targets = set()
     for seed in range(40):
@@ -33,13 +34,13 @@ def test_the_gain_takes_the_skin_to_another_tone_of_the_palette():
 
 def test_a_zero_share_draws_nothing_so_older_runs_keep_their_random_streams():
     rng = np.random.default_rng(5)
-    assert sample_skin_gain(rng, AugmentConfig(), SkinColour(SKIN_TONES[0], RADII), SKIN_TONES) is None
+    assert sample_skin_gain(rng, AugmentConfig(), SkinColour(SKIN_TONES[0], 0, RADII), SKIN_TONES) is None
     assert rng.random() == np.random.default_rng(5).random()
 
 
 def test_the_share_of_recoloured_clips_follows_the_setting():
     cfg = AugmentConfig(skin_tone_prob=0.3)
-    skin = SkinColour(SKIN_TONES[4], RADII)
+    skin = SkinColour(SKIN_TONES[4], 4, RADII)
     drawn = [sample_skin_gain(np.random.default_rng(s), cfg, skin, SKIN_TONES) is not None for s in range(1000)]
     assert abs(np.mean(drawn) - 0.3) < 0.05
 
@@ -123,10 +124,21 @@ def test_a_recoloured_clip_differs_only_on_its_hands(fpha_tree, h2o_tree, data, 
 def test_the_tree_subjects_skin_colours_come_from_the_generator(fpha_tree):
     ds = open_dataset("synth", fpha_tree, "train", small_cfg(), training=True)
     assert set(ds.skin) == {r.subject for r in ds.records}
-    for colour in ds.skin.values():
-        nearest = min(SKIN_TONES, key=lambda t: np.abs(np.subtract(t, colour.rgb)).sum())
-        assert np.abs(np.subtract(nearest, colour.rgb)).max() <= 30  # the tone, jittered
+    for name, colour in ds.skin.items():
+        assert colour.tone == skin_tone_for(FPHA_ARGS["seed"], int(name.split("_")[1]))
+        assert np.abs(np.subtract(SKIN_TONES[colour.tone], colour.rgb)).max() <= 30  # the tone, jittered
         assert len(colour.joint_radii_m) == 21
+
+
+def test_a_skin_tone_override_is_the_subjects_tone_for_the_recolouring(tmp_path):
+    from fhtp.train.data.synth.generate import SynthConfig, generate
+
+    darkest = len(SKIN_TONES) - 1
+    assert skin_tone_for(FPHA_ARGS["seed"], 1) != darkest
+    root = tmp_path / "probe"
+    generate(SynthConfig(out=str(root), skin_tones=((1, darkest),), **FPHA_ARGS), overwrite=True)
+    ds = open_dataset("synth", root, "train", small_cfg(), training=True)
+    assert ds.skin["Subject_1"].tone == darkest
 
 
 def test_data_without_skin_colours_refuses_recolouring(fpha_tree):

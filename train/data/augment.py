@@ -96,10 +96,12 @@ def augment_frames(frames: np.ndarray, aug: ClipAugment, num_valid: int,
 
 @dataclass(frozen=True)
 class SkinColour:
-    """What the skin re-colouring needs of a subject: its rendered skin albedo (RGB) and the
-    capsule radius of its hand at each of the 21 joints (metres), as the generator draws it."""
+    """What the skin re-colouring needs of a subject: its rendered skin albedo (RGB), the
+    palette tone it was drawn from (an index into the generator's tones) and the capsule
+    radius of its hand at each of the 21 joints (metres), as the generator draws it."""
 
     rgb: tuple[int, int, int]
+    tone: int
     joint_radii_m: tuple[float, ...]
 
 
@@ -116,7 +118,7 @@ _HIGHLIGHT_MIX = 0.35  # how far toward grey a highlight's chromaticity may go a
 def sample_skin_gain(rng: np.random.Generator, cfg: AugmentConfig, skin: SkinColour | None,
                      tones: tuple[tuple[int, int, int], ...]) -> tuple[float, float, float] | None:
     """With probability cfg.skin_tone_prob: the RGB gain that takes skin.rgb to another of
-    `tones` (uniformly, never the nearest to its own); otherwise None. Draws nothing when
+    `tones` (uniformly, never its own, skin.tone); otherwise None. Draws nothing when
     the share is 0, so runs without it keep their random streams."""
     if skin is None or cfg.skin_tone_prob <= 0:
         return None
@@ -124,8 +126,7 @@ def sample_skin_gain(rng: np.random.Generator, cfg: AugmentConfig, skin: SkinCol
     if apply >= cfg.skin_tone_prob:
         return None
     src = np.asarray(skin.rgb, np.float64).clip(1, 255)
-    own = int(np.argmin([np.abs(np.asarray(t) - src).sum() for t in tones]))
-    others = [t for i, t in enumerate(tones) if i != own]
+    others = [t for i, t in enumerate(tones) if i != skin.tone]
     target = np.asarray(others[min(int(pick * len(others)), len(others) - 1)], np.float64)
     return tuple(float(g) for g in target / src)
 

@@ -270,16 +270,18 @@ def synth_skin_colours(meta: dict, records: list[SequenceRecord]) -> tuple[dict[
     """({subject name: its skin colour and hand radii}, the generator's skin tones) of a
     generated tree, from the generator's own subjects (its seed and any --skin-tone overrides
     in the summary)."""
-    from .synth.generate import subject_for
+    from .synth.generate import skin_tone_for, subject_for
     from .synth.render import joint_radii
     from .synth.scene import SKIN_TONES
 
+    seed = int(meta["seed"])
     overrides = {int(k): int(v) for k, v in (meta.get("skin_tones") or {}).items()}
     out = {}
     for name in sorted({r.subject for r in records}):
         index = int(re.search(r"(\d+)$", name).group(1))
-        subject = subject_for(int(meta["seed"]), index, overrides.get(index))
-        out[name] = SkinColour(tuple(subject.skin), tuple(float(r) for r in joint_radii(subject.shape.radii())))
+        tone = overrides.get(index, skin_tone_for(seed, index))
+        subject = subject_for(seed, index, tone)
+        out[name] = SkinColour(tuple(subject.skin), tone, tuple(float(r) for r in joint_radii(subject.shape.radii())))
     return out, SKIN_TONES
 
 

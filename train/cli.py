@@ -39,10 +39,7 @@ def _device(name: str):
 
 def _option_name(param: str) -> str:
     """The current command's option for a parameter name (skin_tone_prob -> --skin-tone-augment)."""
-    for p in click.get_current_context().command.params:
-        if p.name == param and p.opts:
-            return max(p.opts, key=len)
-    return f"--{param.replace('_', '-')}"
+    return next(max(p.opts, key=len) for p in click.get_current_context().command.params if p.name == param)
 
 
 # ---------------------------------------------------------------------- fhtp-train

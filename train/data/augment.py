@@ -44,6 +44,15 @@ class ClipAugment:
     skin_rgb: tuple[int, int, int] = (0, 0, 0)  # the skin's albedo before the gain (its chromaticity gates it)
 
 
+def project(joints3d_m: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(..., 3) camera metres -> (..., 2) pixels with fx and fy; points at z <= 0 give 0."""
+    z = joints3d_m[..., 2:3]
+    safe = np.where(z > 1e-6, z, 1.0)
+    uv = joints3d_m[..., :2] / safe
+    out = np.stack([uv[..., 0] * K[0, 0] + K[0, 2], uv[..., 1] * K[1, 1] + K[1, 2]], axis=-1)
+    return np.where(z > 1e-6, out, 0.0).astype(np.float32)
+
+
 def sample_augment(rng: np.random.Generator, cfg: AugmentConfig, width: int, height: int) -> ClipAugment:
     s = float(rng.uniform(*cfg.scale))
     dx, dy = rng.uniform(-cfg.shift, cfg.shift, 2) * (width, height)
@@ -160,7 +169,7 @@ def hand_masks(joints2d: np.ndarray, joints3d_m: np.ndarray, joints_valid: np.nd
             if n > 1e-6:
                 end = xyz[0] + axis / n * _FOREARM_M
                 if end[2] > 0.03:
-                    e = np.round([end[0] / end[2] * K[0, 0] + K[0, 2], end[1] / end[2] * K[1, 1] + K[1, 2]])
+                    e = np.round(project(end, K))
                     thick = max(1, int(round(2 * r_px[0])))
                     cv2.line(m, tuple(int(v) for v in P[0]), (int(e[0]), int(e[1])), 1.0, thick)
         ys, xs = np.nonzero(m.any(axis=1))[0], np.nonzero(m.any(axis=0))[0]

@@ -45,8 +45,8 @@ from fhtp.models.config import FHTPConfig
 from fhtp.models.taxonomy import Taxonomy, load_taxonomy
 
 from . import fpha, h2o
-from .augment import (AugmentConfig, SkinColour, augment_frames, augment_intrinsics, hand_masks, sample_augment,
-                      sample_skin_gain)
+from .augment import (AugmentConfig, SkinColour, augment_frames, augment_intrinsics, hand_masks, project,  # noqa: F401 (project: this module's API too)
+                      sample_augment, sample_skin_gain)
 from .cache import FrameSource
 from .clips import clip_positions, covering_starts, random_start
 from .hand_type_labels import read_hand_type_labels
@@ -226,15 +226,6 @@ class ClipDataset(Dataset):
         }
 
 
-def project(joints3d_m: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(..., 3) camera metres -> (..., 2) pixels with fx and fy; points at z <= 0 give 0."""
-    z = joints3d_m[..., 2:3]
-    safe = np.where(z > 1e-6, z, 1.0)
-    uv = joints3d_m[..., :2] / safe
-    out = np.stack([uv[..., 0] * K[0, 0] + K[0, 2], uv[..., 1] * K[1, 1] + K[1, 2]], axis=-1)
-    return np.where(z > 1e-6, out, 0.0).astype(np.float32)
-
-
 def open_dataset(data: str, root: str | Path, split: str, cfg: FHTPConfig, *, training: bool,
                  cache_dir: str | Path | None = None, seed: int = 0, taxonomy: Taxonomy | None = None,
                  hand_type_labels: str | Path | None = None, augment: AugmentConfig | None = None,
@@ -261,7 +252,8 @@ def open_dataset(data: str, root: str | Path, split: str, cfg: FHTPConfig, *, tr
         _, records = fpha.load_fpha(root, split, types, gaps, val_subjects)
     else:
         _, records = h2o.load_h2o(root, split, _h2o_labels(meta), types, gaps)
-    skin, tones = synth_skin_colours(meta, records) if meta is not None else ({}, ())
+    # Only training re-colours: evaluation splits carry no skin colours.
+    skin, tones = synth_skin_colours(meta, records) if meta is not None and training else ({}, ())
     return ClipDataset(records, info, cfg, training=training, cache_dir=cache_dir, seed=seed, augment=augment,
                        eval_stride=eval_stride, gaps=gaps, skin=skin, skin_tones=tones)
 

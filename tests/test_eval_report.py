@@ -111,6 +111,10 @@ def test_per_subject_breakdown_where_the_split_holds_more_than_one_subject(tmp_p
     assert report.per_subject["Subject_6"]["action_video_acc"] == 0.0
     assert report.per_subject["Subject_6"]["mepe_mm"] == pytest.approx(10.0)  # the unannotated left hand is not scored
     assert report.per_subject["Subject_5"]["mepe_mm"] == pytest.approx(5.0)
+    # The right hand is off along x alone: its whole error is the root's, none of it in depth.
+    assert report.per_subject["Subject_6"]["root_error_mm"] == pytest.approx(10.0)
+    assert report.per_subject["Subject_6"]["root_depth_bias_mm"] == pytest.approx(0.0, abs=1e-6)
+    assert "root depth bias (mm) |" in report_markdown(report)
     assert "| Subject_6 | 1 | 0.00 |" in report_markdown(report)
     write_report(report, tmp_path, LABELS)
     assert json.loads((tmp_path / "metrics.json").read_text())["per_subject"]["Subject_5"]["videos"] == 1

@@ -42,6 +42,18 @@ def test_a_translated_hand_has_camera_error_but_no_root_aligned_error():
     expected_pck = (np.linspace(0, 80, 33) >= 30.0).astype(float)
     assert result.camera.pck_curve == pytest.approx(expected_pck.tolist())
     assert result.camera.auc == pytest.approx(51.25 / 80.0)
+    assert (result.root.error_mm, result.root.lateral_mm, result.root.depth_abs_mm) == pytest.approx((30.0, 30.0, 0.0))
+
+
+def test_the_root_error_splits_into_depth_with_its_sign_and_lateral():
+    gt = np.concatenate([hand(), hand() + np.array([0.0, 0.0, 100.0])])  # two frames
+    pred = gt + np.array([[[3.0, 4.0, 12.0]], [[0.0, 0.0, -4.0]]])
+    root = M.hand_pose_metrics(pred / 1000.0, gt / 1000.0, num_hands=1).root
+    assert root.error_mm == pytest.approx((13.0 + 4.0) / 2)
+    assert root.depth_abs_mm == pytest.approx((12.0 + 4.0) / 2)
+    assert root.depth_bias_mm == pytest.approx((12.0 - 4.0) / 2)
+    assert root.lateral_mm == pytest.approx(5.0 / 2)
+    assert M.hand_pose_metrics(np.zeros((0, 21, 3)), np.zeros((0, 21, 3)), num_hands=1).root.error_mm is None
 
 
 def test_root_alignment_subtracts_the_wrist_and_drops_it():

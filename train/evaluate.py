@@ -159,6 +159,14 @@ class EvalReport:
         return self._mean(lambda m: m.root_aligned.epe_mean_mm)
 
     @property
+    def root_error_mm(self) -> float | None:
+        return self._mean(lambda m: m.root.error_mm)
+
+    @property
+    def root_depth_bias_mm(self) -> float | None:
+        return self._mean(lambda m: m.root.depth_bias_mm)
+
+    @property
     def mean_2d_err_px(self) -> float | None:
         """The mean 2D joint error over hands, in pixels of a 480-wide frame."""
         values = [v for v in self.joints2d_err_px.values() if v is not None]
@@ -274,7 +282,8 @@ def compute_report(preds: Predictions, labels: Labels, per_action: bool = False,
 
 def _breakdown_row(preds: Predictions, videos: set[str], labels: Labels) -> dict:
     sub = _report(_subset(preds, videos), len(labels.actions), labels.hand_types)
-    return {"videos": sub.videos, **sub.summary()}
+    return {"videos": sub.videos, **sub.summary(), "root_error_mm": sub.root_error_mm,
+            "root_depth_bias_mm": sub.root_depth_bias_mm}
 
 
 def _video_targets(preds: Predictions) -> tuple[list[str], list[int]]:
@@ -400,19 +409,21 @@ def report_markdown(report: EvalReport, title: str = "fhtp-eval") -> str:
     cam = M.camera_range(report.num_hands)
     ra = M.ROOT_ALIGNED_RANGE
     lines += [f"| hand | frames | MEPE (mm) | AUC {cam.start_mm:g}-{cam.stop_mm:g} mm | MEPE-RA (mm) | "
-              f"AUC-RA {ra.start_mm:g}-{ra.stop_mm:g} mm |", "|---|---|---|---|---|---|"]
+              f"AUC-RA {ra.start_mm:g}-{ra.stop_mm:g} mm | root error (mm) | of it: depth, lateral (mm) | "
+              "root depth bias (mm, > 0 too far) |", "|---|---|---|---|---|---|---|---|---|"]
     for hand, m in report.pose.items():
         lines.append(f"| {hand} | {m.camera.frames} | {_num(m.camera.epe_mean_mm)} | {_num(m.camera.auc, 3)} | "
-                     f"{_num(m.root_aligned.epe_mean_mm)} | {_num(m.root_aligned.auc, 3)} |")
+                     f"{_num(m.root_aligned.epe_mean_mm)} | {_num(m.root_aligned.auc, 3)} | {_num(m.root.error_mm)} | "
+                     f"{_num(m.root.depth_abs_mm)}, {_num(m.root.lateral_mm)} | {_num(m.root.depth_bias_mm)} |")
     lines += _breakdown_markdown(report.joints2d)
     lines += _hand_type_markdown(report.hand_type_confusion, report.hand_type_names)
     if report.per_subject:
         lines += ["", "| subject | videos | action, per video (%) | object (%) | hand type (%) | MEPE (mm) | "
-                  "MEPE-RA (mm) | 2D (px at 480 wide) |", "|---|---|---|---|---|---|---|---|"]
+                  "MEPE-RA (mm) | 2D (px at 480 wide) | root depth bias (mm) |", "|---|---|---|---|---|---|---|---|---|"]
         for name, row in report.per_subject.items():
             lines.append(f"| {name} | {row['videos']} | {_pct(row['action_video_acc'])} | {_pct(row['object_acc'])} | "
                          f"{_pct(row['hand_type_acc'])} | {_num(row['mepe_mm'])} | {_num(row['mepe_ra_mm'])} | "
-                         f"{_num(row['mean_2d_err_px'])} |")
+                         f"{_num(row['mean_2d_err_px'])} | {_num(row['root_depth_bias_mm'])} |")
     if report.per_action:
         lines += ["", "| action | videos | video acc (%) | window acc (%) | hand-type acc (%) | MEPE (mm) |",
                   "|---|---|---|---|---|---|"]

@@ -102,14 +102,39 @@ def pose_measures(distances_mm: np.ndarray, pck_range: PCKRange) -> PoseMeasures
 
 
 @dataclass
+class RootError:
+    """Where the root (wrist) is put in camera space, the part of MEPE that MEPE-RA removes:
+    its mean 3D distance, split into the depth along the optical axis (mean |dz| and the mean
+    signed dz, prediction minus truth: > 0 is too far) and the lateral (x, y) part."""
+
+    error_mm: float | None
+    depth_abs_mm: float | None
+    depth_bias_mm: float | None
+    lateral_mm: float | None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def root_error(pred_mm: np.ndarray, gt_mm: np.ndarray, root: int = ROOT_JOINT) -> RootError:
+    """pred_mm, gt_mm (N, J, 3) in millimetres -> the root joint's RootError."""
+    if len(pred_mm) == 0:
+        return RootError(None, None, None, None)
+    d = np.asarray(pred_mm, np.float64)[:, root] - np.asarray(gt_mm, np.float64)[:, root]
+    return RootError(error_mm=float(np.linalg.norm(d, axis=-1).mean()), depth_abs_mm=float(np.abs(d[:, 2]).mean()),
+                     depth_bias_mm=float(d[:, 2].mean()), lateral_mm=float(np.linalg.norm(d[:, :2], axis=-1).mean()))
+
+
+@dataclass
 class HandPoseMetrics:
-    """Camera-space and root-aligned measures of one hand."""
+    """Camera-space and root-aligned measures of one hand, and its root's error."""
 
     camera: PoseMeasures
     root_aligned: PoseMeasures
+    root: RootError
 
     def to_dict(self) -> dict:
-        return {"camera": self.camera.to_dict(), "root_aligned": self.root_aligned.to_dict()}
+        return {"camera": self.camera.to_dict(), "root_aligned": self.root_aligned.to_dict(), "root": self.root.to_dict()}
 
 
 def hand_pose_metrics(pred_m: np.ndarray, gt_m: np.ndarray, num_hands: int) -> HandPoseMetrics:
@@ -119,7 +144,7 @@ def hand_pose_metrics(pred_m: np.ndarray, gt_m: np.ndarray, num_hands: int) -> H
         pred_mm = gt_mm = np.zeros((0, 21, 3))
     camera = pose_measures(joint_distances(pred_mm, gt_mm), camera_range(num_hands))
     aligned = pose_measures(joint_distances(root_align(pred_mm), root_align(gt_mm)), ROOT_ALIGNED_RANGE)
-    return HandPoseMetrics(camera, aligned)
+    return HandPoseMetrics(camera, aligned, root_error(pred_mm, gt_mm))
 
 
 @dataclass

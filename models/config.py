@@ -100,6 +100,12 @@ class FHTPConfig:
     pose_scale_px: float = 100.0  # 2D = pose_scale_px * (u, v) + image centre
     depth_scale: float = 1e-4  # z = fx * s * depth_scale + depth_offset_m
     depth_offset_m: float = 0.4
+    # > 0: the offset is depth_offset_m where fx = depth_offset_fx_ratio * input_width (the focal
+    # length as a multiple of the width, so it follows the input size) and scales with fx,
+    # z = fx * (s * depth_scale + depth_offset_m / (depth_offset_fx_ratio * input_width)): s is then a
+    # function of the image alone (z / fx, the hand's inverse apparent size), so a zoomed image or
+    # another camera decodes to its own depth; 0: HTT's constant offset in metres.
+    depth_offset_fx_ratio: float = 0.0
 
     # --- loss weights (paper eq. 1, 2, 4, 5) ---
     lambda_action: float = 1.0
@@ -169,6 +175,7 @@ class FHTPConfig:
         need(self.text_encoder in TEXT_ENCODERS, "text_encoder", f"must be one of {', '.join(TEXT_ENCODERS)}")
         need(self.text_dim >= 1, "text_dim", "must be positive")
         need(self.pose_scale_px > 0 and self.depth_scale > 0, "pose_scale_px", "pose scales must be positive")
+        need(self.depth_offset_fx_ratio >= 0, "depth_offset_fx_ratio", "must be >= 0 (0: a constant offset)")
         return self
 
     # ---------------------------------------------------------------- (de)serialisation

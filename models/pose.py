@@ -4,6 +4,8 @@ The pose head predicts per joint a raw triple (u, v, s):
     2D pixel      x = pose_scale_px * u + W / 2,   y = pose_scale_px * v + H / 2
                   (the image centre, not the principal point, as HTT does)
     depth (m)     z = fx * s * depth_scale + depth_offset_m
+                  or, with f0 = depth_offset_fx_ratio * W > 0, z = fx * (s * depth_scale + depth_offset_m / f0):
+                  the same at fx = f0, and z / fx (what the image shows) depends on s alone
     3D (m)        X = (x - cx) * z / fx,   Y = (y - cy) * z / fx   (fx for both axes, as HTT)
 All pixel quantities are at the model's input size; intrinsics must be scaled to it.
 """
@@ -24,7 +26,10 @@ def decode_joints(raw: torch.Tensor, intrinsics: torch.Tensor, cfg: FHTPConfig) 
     fx = intrinsics[..., 0, 0].unsqueeze(-1)  # (..., 1)
     cx = intrinsics[..., 0, 2].unsqueeze(-1)
     cy = intrinsics[..., 1, 2].unsqueeze(-1)
-    depth = fx * raw[..., 2] * cfg.depth_scale + cfg.depth_offset_m  # (..., J)
+    if cfg.depth_offset_fx_ratio > 0:
+        depth = fx * (raw[..., 2] * cfg.depth_scale + _offset_over_focal(cfg))  # (..., J)
+    else:
+        depth = fx * raw[..., 2] * cfg.depth_scale + cfg.depth_offset_m
     x = (joints2d[..., 0] - cx) * depth / fx
     y = (joints2d[..., 1] - cy) * depth / fx
     joints3d = torch.stack([x, y, depth], dim=-1)
@@ -52,5 +57,13 @@ def raw_from_2d_depth(joints2d: torch.Tensor, depth_m: torch.Tensor, intrinsics:
     centre = joints2d.new_tensor([cfg.input_width / 2.0, cfg.input_height / 2.0])
     fx = intrinsics[..., 0, 0].unsqueeze(-1)
     uv = (joints2d - centre) / cfg.pose_scale_px
-    s = (depth_m - cfg.depth_offset_m) / (fx * cfg.depth_scale)
+    if cfg.depth_offset_fx_ratio > 0:
+        s = (depth_m / fx - _offset_over_focal(cfg)) / cfg.depth_scale
+    else:
+        s = (depth_m - cfg.depth_offset_m) / (fx * cfg.depth_scale)
     return torch.cat([uv, s.unsqueeze(-1)], dim=-1)
+
+
+def _offset_over_focal(cfg: FHTPConfig) -> float:
+    """depth_offset_m / f0, f0 = depth_offset_fx_ratio * input_width: the offset in z / fx units."""
+    return cfg.depth_offset_m / (cfg.depth_offset_fx_ratio * cfg.input_width)

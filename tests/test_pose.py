@@ -1,4 +1,5 @@
 """HTT's 2.5D decoding: known 3D joints survive encode -> decode through the intrinsics."""
+import pytest
 import torch
 
 from fhtp.models.config import preset_config
@@ -47,3 +48,39 @@ def test_training_targets_invert_the_decoding():
     out = decode_joints(raw_from_2d_depth(joints2d, depth, intr, cfg), intr, cfg)
     torch.testing.assert_close(out["joints2d"], joints2d)
     torch.testing.assert_close(out["depth_m"], depth)
+
+
+def test_a_focal_scaled_offset_round_trips_and_equals_htt_at_its_focal_length():
+    base = preset_config("tiny", depth_offset_fx_ratio=0.0)  # HTT's constant offset
+    intr = fpha_intrinsics_at(base.input_width, base.input_height)
+    fx = float(intr[0, 0])
+    cfg = preset_config("tiny", depth_offset_fx_ratio=fx / base.input_width)
+    g = torch.Generator().manual_seed(5)
+    raw = torch.randn(3, 21, 3, generator=g, dtype=torch.float64)
+    torch.testing.assert_close(decode_joints(raw, intr, cfg)["joints3d"], decode_joints(raw, intr, base)["joints3d"])
+    zoomed = intr.clone()
+    zoomed[:2] *= 1.2
+    joints3d = decode_joints(raw, zoomed, cfg)["joints3d"]
+    assert (decode_joints(encode_joints(joints3d, zoomed, cfg), zoomed, cfg)["joints3d"] - joints3d).abs().max() < 1e-5
+
+
+def test_a_zoom_keeps_the_depth_target_of_a_focal_scaled_offset_and_moves_htts():
+    """A hand at depth z seen through a camera zoomed by a looks like one at depth z / a through
+    the original camera (the same 2D joints): with the offset scaled by fx both get the same raw
+    depth target, so the image decides it; HTT's constant offset gives them different targets."""
+    base = preset_config("tiny", depth_offset_fx_ratio=0.0)
+    intr = fpha_intrinsics_at(base.input_width, base.input_height)
+    cfg = preset_config("tiny")
+    assert cfg.depth_offset_fx_ratio * cfg.input_width == pytest.approx(float(intr[0, 0]), abs=0.01)  # FPHA's fx
+    zoom = 1.2
+    zoomed = intr.clone()
+    zoomed[:2] *= zoom
+    zoomed[:2, 2] = intr[:2, 2]  # about the principal point
+    depth = torch.tensor([[0.45, 0.5]], dtype=torch.float64)
+    joints2d = torch.tensor([[[100.0, 60.0], [140.0, 80.0]]], dtype=torch.float64)
+    same = raw_from_2d_depth(joints2d, depth, zoomed, cfg)[..., 2]
+    torch.testing.assert_close(same, raw_from_2d_depth(joints2d, depth / zoom, intr, cfg)[..., 2])
+    htt_gap = (raw_from_2d_depth(joints2d, depth, zoomed, base) - raw_from_2d_depth(joints2d, depth / zoom, intr, base))[..., 2]
+    # In metres at the original focal length: 0.4 m * (1 - 1 / zoom), about 67 mm.
+    torch.testing.assert_close(htt_gap * float(intr[0, 0]) * base.depth_scale,
+                               torch.full_like(htt_gap, 0.4 * (1 - 1 / zoom)))

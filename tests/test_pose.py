@@ -70,8 +70,8 @@ def test_a_zoom_keeps_the_depth_target_of_a_focal_scaled_offset_and_moves_htts()
     depth target, so the image decides it; HTT's constant offset gives them different targets."""
     base = preset_config("tiny", depth_offset_fx_ratio=0.0)
     intr = fpha_intrinsics_at(base.input_width, base.input_height)
-    cfg = preset_config("tiny")
-    assert cfg.depth_offset_fx_ratio * cfg.input_width == pytest.approx(float(intr[0, 0]), abs=0.01)  # FPHA's fx
+    cfg = preset_config("tiny", depth_offset_fx_ratio=1395.749023 / 1920)  # FPHA's fx over its width
+    assert cfg.depth_offset_fx_ratio * cfg.input_width == pytest.approx(float(intr[0, 0]))
     zoom = 1.2
     zoomed = intr.clone()
     zoomed[:2] *= zoom

@@ -1,5 +1,4 @@
 """HTT's 2.5D decoding: known 3D joints survive encode -> decode through the intrinsics."""
-import pytest
 import torch
 
 from fhtp.models.config import preset_config
@@ -70,8 +69,7 @@ def test_a_zoom_keeps_the_depth_target_of_a_focal_scaled_offset_and_moves_htts()
     depth target, so the image decides it; HTT's constant offset gives them different targets."""
     base = preset_config("tiny", depth_offset_fx_ratio=0.0)
     intr = fpha_intrinsics_at(base.input_width, base.input_height)
-    cfg = preset_config("tiny", depth_offset_fx_ratio=1395.749023 / 1920)  # FPHA's fx over its width
-    assert cfg.depth_offset_fx_ratio * cfg.input_width == pytest.approx(float(intr[0, 0]))
+    cfg = preset_config("tiny", depth_offset_fx_ratio=float(intr[0, 0]) / base.input_width)
     zoom = 1.2
     zoomed = intr.clone()
     zoomed[:2] *= zoom

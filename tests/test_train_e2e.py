@@ -171,3 +171,58 @@ def test_a_two_subject_tree_trains_without_a_validation_split(tmp_path_factory, 
     assert result.exit_code == 0, result.output
     assert "no validation split" in result.output and "--subjects 3 or more" in result.output
     assert (out / "best.safetensors").is_file()
+
+
+@pytest.fixture(scope="module")
+def exported_run(trained_run, tmp_path_factory):
+    """The trained run's best checkpoint exported by fhtp-export (FP32 graphs)."""
+    from fhtp.export.cli import main as export_main
+
+    out = tmp_path_factory.mktemp("bundle") / "tiny"
+    result = CliRunner().invoke(export_main, [str(trained_run), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_fhtp_eval_of_a_bundle_streams_the_split_and_agrees_with_its_checkpoint(trained_run, exported_run, tree,
+                                                                               tmp_path):
+    # The runtime poses each frame in the segment of k sampled frames the stream put it in;
+    # fhtp-eval's covering windows start at 0 and hold K/k whole segments, so the frames, their
+    # segments and so their pose, object and hand type agree with the checkpoint's to the
+    # export's parity. Actions differ by design (one window per action update).
+    common = ["--data", "synth", "--root", str(tree), "--split", "test", "--threads", "1"]
+    checkpoint = CliRunner().invoke(eval_main, [str(trained_run), *common, "--out", str(tmp_path / "ckpt"),
+                                                "--workers", "0"])
+    assert checkpoint.exit_code == 0, checkpoint.output
+    bundle = CliRunner().invoke(eval_main, [str(exported_run), *common, "--out", str(tmp_path / "bundle")])
+    assert bundle.exit_code == 0, bundle.output
+    assert "| MEPE (mm) |" in bundle.output and "10/10 " in bundle.stderr
+    want = json.loads((tmp_path / "ckpt" / "metrics.json").read_text())
+    got = json.loads((tmp_path / "bundle" / "metrics.json").read_text())
+    assert got["source"]["bundle"] == str(exported_run) and got["source"]["engine"] == "ort"
+    assert got["counts"]["videos"] == want["counts"]["videos"] == 10
+    assert got["counts"]["frames"] == want["counts"]["frames"]
+    assert got["counts"]["windows"] > want["counts"]["windows"]  # an update per segment, not per clip
+    for key in ("mepe_mm", "mepe_ra_mm", "mean_2d_err_px"):
+        assert got["summary"][key] == pytest.approx(want["summary"][key], abs=0.01), key
+    for key in ("object_acc", "hand_type_acc"):
+        assert got["summary"][key] == pytest.approx(want["summary"][key], abs=0.01), key
+    assert got["pose"]["right"]["camera"]["frames"] == want["pose"]["right"]["camera"]["frames"]
+
+
+def test_engine_options_on_a_checkpoint_are_one_line(trained_run, tree):
+    result = CliRunner().invoke(eval_main, [str(trained_run), "--data", "synth", "--root", str(tree),
+                                            "--precision", "int8"])
+    assert result.exit_code != 0
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and "--precision" in lines[0] and "not an exported bundle" in lines[0], lines
+
+
+def test_a_bundle_for_another_dataset_shape_is_one_line(tmp_path_factory, tree):
+    from runtime_support import tiny_bundle
+
+    bundle, _ = tiny_bundle(tmp_path_factory, num_hands=2)
+    result = CliRunner().invoke(eval_main, [str(bundle), "--data", "synth", "--root", str(tree)])
+    assert result.exit_code != 0
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and str(bundle) in lines[0] and "num_hands=2 but the data has 1" in lines[0], lines

@@ -15,6 +15,7 @@ import click
 
 from fhtp.models.config import ConfigError, available_presets, preset_config
 from fhtp.runtime.errors import FhtpCommand, FhtpError
+from fhtp.runtime.sessions import ALL_PRECISIONS, ENGINES
 
 DATA_KINDS = ("fpha", "h2o", "synth")
 
@@ -178,7 +179,8 @@ def _label_sizes(cfg) -> dict:
 @click.option("--root", type=click.Path(file_okay=False), required=True)
 @click.option("--split", type=click.Choice(["train", "val", "test"]), default="test", show_default=True)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False),
-              help="Where metrics.json, metrics.md and the PNGs go (default: beside the checkpoint, eval-SPLIT/).")
+              help="Where metrics.json, metrics.md and the PNGs go (default: beside the checkpoint, eval-SPLIT/; "
+                   "for a bundle eval-SPLIT-BUNDLE/ in the working folder).")
 @click.option("--per-action", is_flag=True, help="Add a breakdown by ground-truth action.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=4, show_default=True)
 @click.option("--workers", type=click.IntRange(min=0), default=2, show_default=True)
@@ -186,19 +188,34 @@ def _label_sizes(cfg) -> dict:
 @click.option("--hand-type-labels", type=click.Path(exists=True))
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 @click.option("--amp", is_flag=True)
-@click.option("--threads", type=click.IntRange(min=1), help="CPU threads for PyTorch (default: its own choice).")
+@click.option("--threads", type=click.IntRange(min=1),
+              help="CPU threads for PyTorch, or per graph for a bundle (default: one per core).")
+@click.option("--engine", type=click.Choice(ENGINES),
+              help="A bundle only: the runtime engine that streams it [default: ort].")
+@click.option("--precision", type=click.Choice(ALL_PRECISIONS),
+              help="A bundle only: fp32, its INT8 graphs, or OpenVINO's bf16 [default: fp32].")
 def eval_main(checkpoint, data_kind, root, split, out_dir, per_action, batch_size, workers, cache_dir, hand_type_labels,
-              device, amp, threads):
-    """Evaluate CHECKPOINT (an fhtp .safetensors, or a run folder: its best.safetensors) on one
-    split: JSON, Markdown and PNG plots."""
+              device, amp, threads, engine, precision):
+    """Evaluate CHECKPOINT on one split: JSON, Markdown and PNG plots. CHECKPOINT is an fhtp
+    .safetensors, a run folder (its best.safetensors), or an exported bundle's folder, which is
+    streamed video by video through the runtime as fhtp-run does (--engine, --precision)."""
     from fhtp.models.checkpoint import resolve_checkpoint
 
     from .allocator import keep_freed_memory
+    from .evaluate_bundle import is_bundle
 
-    _set_threads(threads)
-    keep_freed_memory()  # as in training (the demo test split: 12-13 s instead of 29-42 s with malloc's defaults)
     if not Path(root).is_dir():
         raise click.BadParameter(f"{root}: not a folder", param_hint="--root")
+    if is_bundle(checkpoint):
+        _eval_bundle(checkpoint, data_kind, root, split, out_dir, per_action, hand_type_labels, threads,
+                     engine or "ort", precision or "fp32")
+        return
+    given = [name for name, value in (("--engine", engine), ("--precision", precision)) if value is not None]
+    if given:
+        raise click.BadParameter(f"{checkpoint} is a checkpoint, not an exported bundle (a folder with manifest.json); "
+                                 f"{' and '.join(given)} apply to bundles", param_hint=given[0])
+    _set_threads(threads)
+    keep_freed_memory()  # as in training (the demo test split: 12-13 s instead of 29-42 s with malloc's defaults)
     checkpoint = resolve_checkpoint(checkpoint, log=lambda line: click.echo(f"fhtp-eval: {line}", err=True))
     report, paths = evaluate_checkpoint(checkpoint, data_kind, root, split, out_dir=out_dir, per_action=per_action,
                                         batch_size=batch_size, workers=workers, cache_dir=cache_dir,
@@ -206,6 +223,22 @@ def eval_main(checkpoint, data_kind, root, split, out_dir, per_action, batch_siz
     from .evaluate import report_markdown
 
     click.echo(report_markdown(report, title=f"{Path(checkpoint).name} on {data_kind} {split}"))
+    click.echo(f"wrote {', '.join(str(p) for p in paths)}", err=True)
+
+
+def _eval_bundle(bundle, data_kind, root, split, out_dir, per_action, hand_type_labels, threads, engine, precision):
+    from fhtp.runtime.engine import EngineOptions
+
+    from .evaluate import report_markdown
+    from .evaluate_bundle import evaluate_bundle
+
+    def progress(done: int, total: int, video: str) -> None:
+        click.echo(f"fhtp-eval: {done}/{total} {video}", err=True)
+
+    options = EngineOptions(engine=engine, precision=precision, intra_op_threads=threads or 0)
+    report, paths = evaluate_bundle(bundle, data_kind, root, split, options=options, out_dir=out_dir,
+                                    per_action=per_action, hand_type_labels=hand_type_labels, progress=progress)
+    click.echo(report_markdown(report, title=f"bundle {Path(bundle).name} ({engine}, {precision}) on {data_kind} {split}"))
     click.echo(f"wrote {', '.join(str(p) for p in paths)}", err=True)
 
 

@@ -4,6 +4,7 @@
                       training=True, cache_dir=None, seed=0, taxonomy=None, hand_type_labels=None)
     loader = clip_loader(ds, batch_size=4, workers=2, shuffle=True)  # a DataLoader with collate_clips
     for epoch in ...: ds.set_epoch(epoch); for batch in loader: ...
+    records, gaps, meta = load_split(data, root, split, taxonomy)  # the sequences alone (no clips)
 
 `ds[i]` is one clip of K = cfg.clip_length frames taken every cfg.spacing-th frame:
     frames        uint8 (K, H, W, 3) RGB at the config's input size (H, W)
@@ -195,10 +196,7 @@ class ClipDataset(Dataset):
         p = pos[:n]
         j3[:n] = rec.joints3d_m[p]
         jv[:n] = rec.joints_valid[p]
-        # A hand reaching the camera plane cannot be projected (targets explode as z -> 0):
-        # it carries no pose loss and no pose metric, like an unannotated hand.
-        near = (j3[:, :, 2] < MIN_POSE_DEPTH_M).reshape(K, self.num_hands, 21).any(axis=2)
-        jv &= ~near
+        jv = pose_annotated(j3, jv)
         ht[:n] = rec.hand_type[p]
         obj[:n] = rec.object[p]
         fid[:n] = rec.frame_ids[p]
@@ -237,6 +235,19 @@ def open_dataset(data: str, root: str | Path, split: str, cfg: FHTPConfig, *, tr
     if cfg.num_hands != info.num_hands:
         raise DataError(f"{root}: the {info.format.upper()} data has {info.num_hands} hand(s) but the config has "
                         f"num_hands={cfg.num_hands}; set num_hands={info.num_hands}")
+    records, gaps, meta = load_split(data, root, split, taxonomy, hand_type_labels, info)
+    # Only training re-colours: evaluation splits carry no skin colours.
+    skin, tones = synth_skin_colours(meta, records) if meta is not None and training else ({}, ())
+    return ClipDataset(records, info, cfg, training=training, cache_dir=cache_dir, seed=seed, augment=augment,
+                       eval_stride=eval_stride, gaps=gaps, skin=skin, skin_tones=tones)
+
+
+def load_split(data: str, root: str | Path, split: str, taxonomy: Taxonomy, hand_type_labels: str | Path | None = None,
+               info: DatasetInfo | None = None) -> tuple[list[SequenceRecord], GapLog, dict | None]:
+    """The sequences of one split with their ground truth, the gaps masked while reading them,
+    and a generated tree's synth_summary.json (None for the real datasets). Errors: DataError."""
+    root = Path(root)
+    info = info or describe_dataset(data, root, taxonomy)
     if hand_type_labels is None and (root / DEFAULT_HAND_TYPES).is_dir():
         hand_type_labels = root / DEFAULT_HAND_TYPES
     types = read_hand_type_labels(hand_type_labels, taxonomy) if hand_type_labels is not None else None
@@ -252,10 +263,15 @@ def open_dataset(data: str, root: str | Path, split: str, cfg: FHTPConfig, *, tr
         _, records = fpha.load_fpha(root, split, types, gaps, val_subjects)
     else:
         _, records = h2o.load_h2o(root, split, _h2o_labels(meta), types, gaps)
-    # Only training re-colours: evaluation splits carry no skin colours.
-    skin, tones = synth_skin_colours(meta, records) if meta is not None and training else ({}, ())
-    return ClipDataset(records, info, cfg, training=training, cache_dir=cache_dir, seed=seed, augment=augment,
-                       eval_stride=eval_stride, gaps=gaps, skin=skin, skin_tones=tones)
+    return records, gaps, meta
+
+
+def pose_annotated(joints3d_m: np.ndarray, joints_valid: np.ndarray) -> np.ndarray:
+    """joints_valid (..., hands) without the hands that reach the camera plane (a joint nearer
+    than MIN_POSE_DEPTH_M): they cannot be projected (targets explode as z -> 0), so they carry
+    no pose loss and no pose metric, like an unannotated hand. joints3d_m (..., 21*hands, 3)."""
+    near = (joints3d_m[..., 2] < MIN_POSE_DEPTH_M).reshape(*joints_valid.shape, 21).any(axis=-1)
+    return joints_valid & ~near
 
 
 def synth_skin_colours(meta: dict, records: list[SequenceRecord]) -> tuple[dict[str, SkinColour], tuple]:

@@ -4,6 +4,7 @@ inputs that do not fit the data are one clear line."""
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 import torch
@@ -59,6 +60,21 @@ def test_a_few_training_steps_on_a_generated_fpha_tree_lower_the_loss(tree, tmp_
         labels=prepared.train_set.labels, taxonomy=prepared.taxonomy, progress=False, log=lambda line: None)
     # On the held-out validation subject (one training subject only).
     assert probe_loss() < 0.95 * before
+
+
+def test_the_clip_stage_can_keep_single_frame_batches_in_its_mix(tree, tmp_path):
+    cfg = preset_config("tiny").with_overrides(SMALL_SETS)
+    prepared = prepare_data(DataSpec("synth", str(tree)), cfg, SMALL_SETS, with_val=False)
+    torch.manual_seed(0)
+    model = FHTP(prepared.cfg)
+    result = fit(model, prepared.train_set, None, TrainConfig(epochs=1, batch_size=2, lr=1e-3, workers=0,
+                                                              frame_batch_size=8, frame_mix_every=2),
+                 tmp_path, labels=prepared.train_set.labels, taxonomy=prepared.taxonomy, progress=False,
+                 log=lambda line: None)
+    clip_steps = len(prepared.train_set) // 2  # the loader drops the last short batch
+    line = result.history[0]
+    assert line["stage"] == "clips" and line["steps"] == clip_steps + clip_steps // 2
+    assert all(math.isfinite(v) for v in line["train"].values())
 
 
 def test_fhtp_train_writes_a_run_with_the_datas_label_spaces(trained_run, tree):

@@ -103,3 +103,12 @@ def test_loader_workers_draw_each_epochs_own_windows_and_augmentation(tmp_path):
     fit(FHTP(cfg), train_set, None, tc, tmp_path / "run", labels=train_set.labels, taxonomy=load_taxonomy(),
         extra={}, collate_fn=collate, progress=False, log=lambda line: None)
     assert set(log.read_text().split()) == {"0", "1"}
+
+
+def test_mix_in_frames_puts_a_frame_batch_after_every_n_clip_batches_and_starts_over():
+    from fhtp.train.loop import mix_in_frames
+
+    pairs = list(mix_in_frames(["c1", "c2", "c3", "c4", "c5"], ["f1", "f2"], every=2))
+    assert pairs == [("c1", None), ("c2", None), ("f1", 1), ("c3", None), ("c4", None), ("f2", 1), ("c5", None)]
+    pairs = list(mix_in_frames(["c1", "c2", "c3"], ["f1"], every=1))
+    assert pairs == [("c1", None), ("f1", 1), ("c2", None), ("f1", 1), ("c3", None), ("f1", 1)]

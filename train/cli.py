@@ -68,6 +68,9 @@ def _option_name(param: str) -> str:
               help="The backbone in NHWC memory layout, oneDNN's fast convolutions (default: the preset's).")
 @click.option("--frame-epochs", type=click.IntRange(min=0),
               help="How many of the epochs are the single-frame stage that comes first (default: the preset's).")
+@click.option("--frame-mix-every", "frame_mix_every", type=click.IntRange(min=0),
+              help="In the clip stage, one single-frame batch after every N clip batches (0 = clips alone; "
+                   "default: the preset's).")
 @click.option("--heatmap-weight", type=click.FloatRange(min=0),
               help="Weight of the training-only joint-heatmap head's loss (0 = no head; never exported).")
 @click.option("--skin-tone-augment", "skin_tone_prob", type=click.FloatRange(min=0, max=1),
@@ -80,7 +83,7 @@ def _option_name(param: str) -> str:
 @click.option("--no-progress", is_flag=True, help="No progress bar (one line per epoch still).")
 def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batch_size, lr, lr_step_epochs, lr_gamma,
                grad_clip_norm, workers, cache_dir, text_cache_dir, hand_type_labels, device, amp, channels_last,
-               frame_epochs, heatmap_weight, skin_tone_prob, seed, threads, no_progress):
+               frame_epochs, frame_mix_every, heatmap_weight, skin_tone_prob, seed, threads, no_progress):
     """Train an FHTP model; writes config.json, metrics.jsonl, best/last checkpoints into --out.
 
     Training settings are the preset's (paper: Adam, lr 3e-5 /10 every 15 epochs, 45 epochs,
@@ -99,7 +102,7 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
     cli_train = dict(epochs=epochs, batch_size=batch_size, lr=lr, lr_step_epochs=lr_step_epochs, lr_gamma=lr_gamma,
                      grad_clip_norm=grad_clip_norm, workers=workers, seed=seed,
                      amp=amp, channels_last=channels_last, frame_epochs=frame_epochs,
-                     heatmap_weight=heatmap_weight, skin_tone_prob=skin_tone_prob)
+                     frame_mix_every=frame_mix_every, heatmap_weight=heatmap_weight, skin_tone_prob=skin_tone_prob)
     _set_threads(threads)
     if resume:
         if overrides:

@@ -256,9 +256,12 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
 
     # One (stage, loader) per epoch: the single-frame stage's epochs first, then the clips'.
     stages = [("clips", loader)] * train_cfg.epochs
-    if train_cfg.frame_epochs:
+    mix = train_cfg.frame_mix_every
+    frame_loader = None
+    if train_cfg.frame_epochs or mix:
         if not hasattr(train_set, "single_frames"):
-            raise RunError(f"frame_epochs={train_cfg.frame_epochs}: this training set has no single-frame view")
+            name = "frame_epochs" if train_cfg.frame_epochs else "frame_mix_every"
+            raise RunError(f"{name}={getattr(train_cfg, name)}: this training set has no single-frame view")
         frame_set = train_set.single_frames()
         frame_sampler = DistributedSampler(frame_set, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True,
                                            seed=train_cfg.seed, drop_last=False)
@@ -266,8 +269,13 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
                                    workers=train_cfg.workers, collate_fn=collate_fn,
                                    drop_last=len(frame_sampler) > train_cfg.frame_batch_size)
         stages[:train_cfg.frame_epochs] = [("frames", frame_loader)] * train_cfg.frame_epochs
+
+    def steps_of(stage: str, stage_loader) -> int:
+        n = len(stage_loader)
+        return n + n // mix if stage == "clips" and mix else n
+
     heatmap = JointHeatmapHead(model).to(device) if train_cfg.heatmap_weight > 0 else None
-    optimizer, scheduler = build_optimizer(model, train_cfg, steps_per_epoch=[len(stage_loader) for _, stage_loader in stages],
+    optimizer, scheduler = build_optimizer(model, train_cfg, steps_per_epoch=[steps_of(*stage) for stage in stages],
                                            extra=heatmap)
     scaler = torch.amp.GradScaler("cuda", enabled=amp and device.type == "cuda")
     ema = ModelEMA(model, train_cfg.ema_decay) if train_cfg.ema_decay > 0 else None
@@ -312,12 +320,16 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
         if epoch == start_epoch:  # inside the epoch's time, as it was when the loader built the cache
             _warm_frame_caches([train_set, val_set], ctx, say)
         stage, stage_loader = stages[epoch]
-        stage_loader.sampler.set_epoch(epoch)
-        if hasattr(stage_loader.dataset, "set_epoch"):  # the data layer's random windows and augmentation
-            stage_loader.dataset.set_epoch(epoch)
+        mixed = stage == "clips" and mix > 0
+        for epoch_loader in (stage_loader, frame_loader) if mixed else (stage_loader,):
+            epoch_loader.sampler.set_epoch(epoch)
+            if hasattr(epoch_loader.dataset, "set_epoch"):  # the data layer's random windows and augmentation
+                epoch_loader.dataset.set_epoch(epoch)
         lr = optimizer.param_groups[0]["lr"]
         bar = _progress(stage_loader, f"epoch {epoch + 1}/{train_cfg.epochs} ({stage})", enabled=progress and ctx.is_main)
-        train_losses, steps = _train_epoch(ddp_model, train_step, bar, epoch, segment_length=1 if stage == "frames" else None)
+        batches = (mix_in_frames(bar, frame_loader, mix) if mixed else
+                   ((batch, 1 if stage == "frames" else None) for batch in bar))
+        train_losses, steps = _train_epoch(ddp_model, train_step, batches, epoch, bar)
         if not per_step_schedule(train_cfg):
             scheduler.step()
         train_losses = D.all_reduce_mean(train_losses, ctx)
@@ -369,13 +381,28 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
                      history=history)
 
 
+def mix_in_frames(clip_batches, frame_loader, every: int):
+    """(batch, segment_length) pairs: the clip batches, and after every `every` of them one
+    batch of the single-frame loader (segment_length 1), which starts over when it runs out."""
+    frames = None
+    for i, batch in enumerate(clip_batches, 1):
+        yield batch, None
+        if i % every == 0:
+            frame_batch = next(frames, None) if frames is not None else None
+            if frame_batch is None:
+                frames = iter(frame_loader)
+                frame_batch = next(frames)
+            yield frame_batch, 1
+
+
 def _train_epoch(ddp_model: torch.nn.Module, train_step: "TrainStep", batches, epoch: int,
-                 segment_length: int | None = None) -> tuple[dict[str, float], int]:
-    """One pass over the loader: the mean of each loss term and the number of steps."""
+                 bar=None) -> tuple[dict[str, float], int]:
+    """One pass over (batch, segment_length) pairs (segment_length 1: a single-frame batch): the
+    mean of each loss term and the number of steps. bar: the progress bar to show them on."""
     ddp_model.train()
     sums = {k: 0.0 for k in LOSS_KEYS}
     steps = 0
-    for batch in batches:
+    for batch, segment_length in batches:
         losses = train_step(batch, segment_length=segment_length)
         if not math.isfinite(losses["total"]):
             raise FloatingPointError(f"training loss became {losses['total']} at epoch {epoch + 1}, step {steps + 1} "
@@ -383,8 +410,8 @@ def _train_epoch(ddp_model: torch.nn.Module, train_step: "TrainStep", batches, e
         steps += 1
         for k, v in losses.items():  # LOSS_KEYS, and "heatmap" when the run has the head
             sums[k] = sums.get(k, 0.0) + v
-        if hasattr(batches, "set_postfix_str"):
-            batches.set_postfix_str(_loss_text({k: v / steps for k, v in sums.items()}), refresh=False)
+        if hasattr(bar, "set_postfix_str"):
+            bar.set_postfix_str(_loss_text({k: v / steps for k, v in sums.items()}), refresh=False)
     return {k: v / max(steps, 1) for k, v in sums.items()}, steps
 
 

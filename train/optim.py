@@ -39,6 +39,10 @@ class TrainConfig:
     # through encoder, local transformer and heads alone, with every loss but the action's.
     frame_epochs: int = 0
     frame_batch_size: int = 64
+    # > 0: the clip stage keeps single-frame batches in its mix, one after every
+    # frame_mix_every clip batches (drawn from the same single-frame view), so that the pose
+    # learned on single frames is still trained on batches of many hands; 0 = clips alone.
+    frame_mix_every: int = 0
     # > 0: the training-only joint-heatmap head (fhtp.train.heatmap) on the backbone's
     # stride-16 map, its loss weighted by this; never exported.
     heatmap_weight: float = 0.0
@@ -74,6 +78,7 @@ class TrainConfig:
         need(0 <= self.ema_decay < 1, "ema_decay", "must be in [0, 1) (0 = off)")
         need(0 <= self.frame_epochs < self.epochs, "frame_epochs", "must be >= 0 and below epochs")
         need(self.frame_batch_size >= 1, "frame_batch_size", "must be at least 1")
+        need(self.frame_mix_every >= 0, "frame_mix_every", "must be >= 0 (0 = off)")
         need(self.heatmap_weight >= 0, "heatmap_weight", "must be >= 0 (0 = off)")
         need(0 <= self.skin_tone_prob <= 1, "skin_tone_prob", "must be in [0, 1] (0 = off)")
         return self
@@ -104,6 +109,8 @@ class TrainConfig:
         """The epochs and the learning-rate schedule in words, for logs and table headers."""
         stages = (f"{self.frame_epochs} single-frame + {self.epochs - self.frame_epochs} clip epochs"
                   if self.frame_epochs else f"{self.epochs} epochs")
+        if self.frame_mix_every:
+            stages += f" (a single-frame batch after every {self.frame_mix_every} clip batches)"
         if self.schedule == "cosine":
             lr = f"lr {self.lr:g}, {self.warmup_epochs:g}-epoch warm-up, cosine to {self.lr * self.min_lr_ratio:g}"
         else:

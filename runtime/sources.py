@@ -191,13 +191,14 @@ def _natural_key(path: str) -> list:
 
 
 class ImageSequenceSource(Source):
-    """Images of a folder or a glob pattern, in natural name order (frame_2 before frame_10)."""
+    """Images of a folder or a glob pattern, in natural name order (frame_2 before frame_10), or
+    in the order given (natural_order=False: a dataset's own frame list)."""
 
-    def __init__(self, paths: list[str], name: str, fps: float | None = None, warn=None):
+    def __init__(self, paths: list[str], name: str, fps: float | None = None, warn=None, natural_order: bool = True):
         super().__init__(warn)
         if not paths:
             raise SourceError(f"{name}: no images found (looked for {', '.join(IMAGE_EXTENSIONS)})")
-        self._paths = sorted(paths, key=_natural_key)
+        self._paths = sorted(paths, key=_natural_key) if natural_order else list(paths)
         self._next = 0
         first = self._read(0)
         h, w = first.shape[:2]

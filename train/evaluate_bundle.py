@@ -66,7 +66,8 @@ def check_fits(engine: Engine, data: str, root: str | Path, labels: Labels, taxo
 def stream_record(engine: Engine, record: SequenceRecord) -> tuple[list[FrameResult], list[ActionResult], np.ndarray]:
     """One video through the engine with its own camera: its frame and action results, and
     the camera at the model input (3, 3), for projecting the ground truth."""
-    source = ImageSequenceSource(list(record.frame_paths), record.sequence)
+    # In the record's order: a result's frame index is then the record's frame position.
+    source = ImageSequenceSource(list(record.frame_paths), record.sequence, natural_order=False)
     width, height = record.image_size
     K = record.intrinsics
     camera = Intrinsics(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(width), int(height))

@@ -71,7 +71,7 @@ def measure(folder: Path, manifest: Manifest, precision: str, reference: Referen
                        manifest.has_hand_type)
     figures = agreement(chain_outputs(chain, reference.clips), reference.outputs, reference.clips)
     used = {used_precision(precision, s.facts["inference_precision"]) for s in sessions.values()}
-    bounds = agreement_bounds(manifest, "openvino", precision) or {}
+    bounds = agreement_bounds(manifest, "openvino", precision, figures) or {}
     misses = agreement_misses(figures, bounds)
     return {**figures, "precision_used": used.pop() if len(used) == 1 else "mixed", "bounds": bounds,
             "misses": misses, "passed": not misses}

@@ -8,7 +8,9 @@ figures miss the bound below, or were never measured, unless the user allows it.
 
 Bounds:
   bf16 (OpenVINO's inference precision on the FP32 graphs): action and hand-type argmax
-      agreement >= 99 %, joints mean shift <= 1 mm (object agreement >= 99 % too).
+      agreement >= 99 %, or one decision of the sample short of all where that is more (a
+      99 % bound on 36 action updates would refuse a single flip: 35 of 36 is 97.2 %),
+      joints mean shift <= 1 mm (object agreement likewise).
   int8 on OpenVINO: the INT8 graphs are ORT's own; they must agree with FP32 as well as
       ORT runs them does, within INT8_MARGIN (argmax agreement at most 2 points lower, or one
       decision of the sample where that is more: 1 of 19 action updates is 5.3 points;
@@ -29,10 +31,19 @@ _NAMES = {"action_agreement": "action", "hand_type_agreement": "hand type", "obj
           "joints_mean_diff_mm": "joints mean shift"}
 
 
-def agreement_bounds(manifest: Manifest, engine: str, precision: str) -> dict[str, float] | None:
-    """The bounds that `precision` on `engine` must meet (None: no figure is needed)."""
+def agreement_bounds(manifest: Manifest, engine: str, precision: str,
+                     figures: dict | None = None) -> dict[str, float] | None:
+    """The bounds that `precision` on `engine` must meet (None: no figure is needed). figures:
+    the precision's measured agreement, whose sample sizes set the bf16 bounds' resolution
+    (None: the figures the manifest records)."""
     if precision == "bf16":
-        return dict(BF16_BOUNDS)
+        figures = engine_agreement(manifest, engine, precision) if figures is None else figures
+        bounds = dict(BF16_BOUNDS)
+        for key, count_key in _COUNTS.items():
+            count = (figures or {}).get(count_key) or 0
+            if count:  # a bound cannot be finer than one decision of the sample
+                bounds[key] = min(bounds[key], 1.0 - 1.0 / count)
+        return bounds
     if precision == "int8" and engine == "openvino":
         reference = (manifest.quantization or {}).get("agreement") or {}
         bounds = {}
@@ -73,10 +84,10 @@ def engine_agreement(manifest: Manifest, engine: str, precision: str) -> dict | 
 
 def precision_refusal(manifest: Manifest, engine: str, precision: str) -> str | None:
     """Why `precision` on `engine` should not run on this bundle (None: it may), one phrase."""
-    bounds = agreement_bounds(manifest, engine, precision)
+    figures = engine_agreement(manifest, engine, precision)
+    bounds = agreement_bounds(manifest, engine, precision, figures)
     if bounds is None:
         return None
-    figures = engine_agreement(manifest, engine, precision)
     label = f"{'OpenVINO' if engine == 'openvino' else 'ONNX Runtime'} {precision}"
     if not figures or "error" in figures:
         why = (figures or {}).get("error") or ((manifest.engines or {}).get(engine) or {}).get("skipped")

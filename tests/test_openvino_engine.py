@@ -149,6 +149,20 @@ def test_a_precision_below_its_bound_is_refused_with_the_figure(bundle):
     assert precision_refusal(manifest, "openvino", "fp32") is None  # FP32 is the bundle's own
 
 
+def test_one_decision_of_a_small_sample_is_within_the_bf16_bound(bundle):
+    """36 action updates: a 99 % bound would refuse one flip; 35 of 36 runs, 34 of 36 does not.
+    On 264 frames one decision is finer than 1 %, so the hand type keeps its 99 %."""
+    manifest = load_manifest(bundle[0])
+    counts = {"action_updates": 36, "frames": 264}
+    assert precision_refusal(with_agreement(manifest, "bf16", action_agreement=35 / 36, **counts),
+                             "openvino", "bf16") is None
+    refused = precision_refusal(with_agreement(manifest, "bf16", action_agreement=34 / 36, **counts), "openvino", "bf16")
+    assert refused == "OpenVINO bf16 agreement with FP32 is below its bound (action 94.4 % < 97.2 %)"
+    refused = precision_refusal(with_agreement(manifest, "bf16", hand_type_agreement=261 / 264, **counts),
+                                "openvino", "bf16")
+    assert refused == "OpenVINO bf16 agreement with FP32 is below its bound (hand type 98.9 % < 99.0 %)"
+
+
 def test_an_unmeasured_precision_is_refused_and_says_why(bundle):
     manifest = dataclasses.replace(load_manifest(bundle[0]), engines={"openvino": {"skipped": "OpenVINO is not installed"}})
     assert precision_refusal(manifest, "openvino", "int8") == (

@@ -197,12 +197,17 @@ def _label_sizes(cfg) -> dict:
               help="A bundle only: the runtime engine that streams it [default: ort].")
 @click.option("--precision", type=click.Choice(ALL_PRECISIONS),
               help="A bundle only: fp32, its INT8 graphs, or OpenVINO's bf16 [default: fp32].")
+@click.option("--allow-low-agreement", is_flag=True,
+              help="A bundle only: evaluate a precision whose agreement with FP32, measured at export, is below "
+                   "its bound (how much it costs on the split is what this measures).")
 def eval_main(checkpoint, data_kind, root, split, out_dir, per_action, batch_size, workers, cache_dir, hand_type_labels,
-              device, amp, threads, engine, precision):
+              device, amp, threads, engine, precision, allow_low_agreement):
     """Evaluate CHECKPOINT on one split: JSON, Markdown and PNG plots. CHECKPOINT is an fhtp
     .safetensors, a run folder (its best.safetensors), or an exported bundle's folder, which is
     streamed video by video through the runtime as fhtp-run does (--engine, --precision)."""
     from fhtp.models.checkpoint import resolve_checkpoint
+
+    from fhtp.runtime.engine import EngineOptions
 
     from .allocator import keep_freed_memory
     from .evaluate_bundle import is_bundle
@@ -210,10 +215,12 @@ def eval_main(checkpoint, data_kind, root, split, out_dir, per_action, batch_siz
     if not Path(root).is_dir():
         raise click.BadParameter(f"{root}: not a folder", param_hint="--root")
     if is_bundle(checkpoint):
-        _eval_bundle(checkpoint, data_kind, root, split, out_dir, per_action, hand_type_labels, threads,
-                     engine or "ort", precision or "fp32")
+        options = EngineOptions(engine=engine or "ort", precision=precision or "fp32", intra_op_threads=threads or 0,
+                                allow_low_agreement=allow_low_agreement)
+        _eval_bundle(checkpoint, data_kind, root, split, out_dir, per_action, hand_type_labels, options)
         return
-    given = [name for name, value in (("--engine", engine), ("--precision", precision)) if value is not None]
+    given = [name for name, value in (("--engine", engine), ("--precision", precision),
+                                      ("--allow-low-agreement", allow_low_agreement or None)) if value is not None]
     if given:
         raise click.BadParameter(f"{checkpoint} is a checkpoint, not an exported bundle (a folder with manifest.json); "
                                  f"{' and '.join(given)} apply to bundles", param_hint=given[0])
@@ -229,19 +236,17 @@ def eval_main(checkpoint, data_kind, root, split, out_dir, per_action, batch_siz
     click.echo(f"wrote {', '.join(str(p) for p in paths)}", err=True)
 
 
-def _eval_bundle(bundle, data_kind, root, split, out_dir, per_action, hand_type_labels, threads, engine, precision):
-    from fhtp.runtime.engine import EngineOptions
-
+def _eval_bundle(bundle, data_kind, root, split, out_dir, per_action, hand_type_labels, options):
     from .evaluate import report_markdown
     from .evaluate_bundle import evaluate_bundle
 
     def progress(done: int, total: int, video: str) -> None:
         click.echo(f"fhtp-eval: {done}/{total} {video}", err=True)
 
-    options = EngineOptions(engine=engine, precision=precision, intra_op_threads=threads or 0)
     report, paths = evaluate_bundle(bundle, data_kind, root, split, options=options, out_dir=out_dir,
                                     per_action=per_action, hand_type_labels=hand_type_labels, progress=progress)
-    click.echo(report_markdown(report, title=f"bundle {Path(bundle).name} ({engine}, {precision}) on {data_kind} {split}"))
+    title = f"bundle {Path(bundle).name} ({options.engine}, {options.precision}) on {data_kind} {split}"
+    click.echo(report_markdown(report, title=title))
     click.echo(f"wrote {', '.join(str(p) for p in paths)}", err=True)
 
 

@@ -234,6 +234,14 @@ def test_engine_options_on_a_checkpoint_are_one_line(trained_run, tree):
     assert len(lines) == 1 and "--precision" in lines[0] and "not an exported bundle" in lines[0], lines
 
 
+def test_checkpoint_options_on_a_bundle_are_one_line(exported_run, tree):
+    result = CliRunner().invoke(eval_main, [str(exported_run), "--data", "synth", "--root", str(tree),
+                                            "--cache-dir", str(tree)])
+    assert result.exit_code != 0
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and "--cache-dir" in lines[0] and "exported bundle" in lines[0], lines
+
+
 def test_a_bundle_for_another_dataset_shape_is_one_line(tmp_path_factory, tree):
     from runtime_support import tiny_bundle
 

@@ -215,6 +215,12 @@ def eval_main(checkpoint, data_kind, root, split, out_dir, per_action, batch_siz
     if not Path(root).is_dir():
         raise click.BadParameter(f"{root}: not a folder", param_hint="--root")
     if is_bundle(checkpoint):
+        ctx = click.get_current_context()
+        given = [_option_name(name) for name in ("batch_size", "workers", "cache_dir", "device", "amp")
+                 if ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT]
+        if given:
+            raise click.BadParameter(f"{checkpoint} is an exported bundle, which the runtime streams frame by frame; "
+                                     f"{' and '.join(given)} apply to checkpoints", param_hint=given[0])
         options = EngineOptions(engine=engine or "ort", precision=precision or "fp32", intra_op_threads=threads or 0,
                                 allow_low_agreement=allow_low_agreement)
         _eval_bundle(checkpoint, data_kind, root, split, out_dir, per_action, hand_type_labels, options)

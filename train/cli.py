@@ -264,19 +264,15 @@ def evaluate_checkpoint(checkpoint, data_kind: str, root: str, split: str = "tes
     from fhtp.models.checkpoint import CheckpointError, load_checkpoint
 
     from .evaluate import compute_report, predict, write_report
-    from .experiment import DataSpec, data_facts, open_split
+    from .experiment import DataSpec, data_misfit, open_split
 
     ckpt = load_checkpoint(checkpoint)  # refuses pickles and mis-shaped weights with one line
     from .data.dataset import clip_loader, describe_dataset
 
     cfg = ckpt.config
-    info = describe_dataset(data_kind, root, ckpt.taxonomy)
-    facts = data_facts(info, ckpt.taxonomy)
-    wrong = [f"{k}={getattr(cfg, k)} but the data has {facts[k]}" for k in facts if getattr(cfg, k) != facts[k]]
-    if wrong:
-        raise CheckpointError(f"{checkpoint}: the model does not fit {root} ({'; '.join(wrong)})")
-    if info.labels.actions != ckpt.labels.actions or info.labels.objects != ckpt.labels.objects:
-        raise CheckpointError(f"{checkpoint}: the model's action/object names differ from those of {root}")
+    misfit = data_misfit(cfg.to_dict(), ckpt.labels, describe_dataset(data_kind, root, ckpt.taxonomy), ckpt.taxonomy, root)
+    if misfit:
+        raise CheckpointError(f"{checkpoint}: {misfit}")
     spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir, hand_type_labels=hand_type_labels)
     dataset = open_split(spec, split, cfg, ckpt.taxonomy, training=False)
     ctx_device = _device(device).device

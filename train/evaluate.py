@@ -60,9 +60,7 @@ def predict(model: torch.nn.Module, loader, device: torch.device | str = "cpu", 
     device = torch.device(device)
     cfg = model.cfg
     Hn = cfg.num_typed_hands
-    w_video, w_action, w_logits = [], [], []
-    frames: dict[str, list] = {k: [] for k in ("video", "index", "pred", "gt", "jvalid", "opred", "ogt", "tpred", "tgt",
-                                               "pred2d", "gt2d")}
+    rows = PredictionRows()
     seen: set[tuple[str, int]] = set()
     for batch in loader:
         with autocast(device, amp):
@@ -75,44 +73,63 @@ def predict(model: torch.nn.Module, loader, device: torch.device | str = "cpu", 
         valid = batch["valid"].numpy()
         findex = batch["frame_index"].numpy()
         for b, video in enumerate(batch["sequence"]):
-            w_video.append(video)
-            w_action.append(int(batch["action"][b]))
-            w_logits.append(logits[b])
+            rows.add_window(video, int(batch["action"][b]), logits[b])
             for t in np.nonzero(valid[b])[0]:
                 key = (video, int(findex[b, t]))
                 if key in seen:
                     continue
                 seen.add(key)
-                frames["video"].append(video)
-                frames["index"].append(key[1])
-                frames["pred"].append(pred3d[b, t])
-                frames["gt"].append(batch["joints3d"][b, t].numpy())
-                frames["pred2d"].append(pred2d[b, t])
-                frames["gt2d"].append(batch["joints2d"][b, t].numpy())
-                frames["jvalid"].append(batch["joints_valid"][b, t].numpy())
-                frames["opred"].append(obj[b, t])
-                frames["ogt"].append(int(batch["object"][b, t]))
-                frames["tgt"].append(batch["hand_type"][b, t, -Hn:].numpy())
-                if types is not None:
-                    frames["tpred"].append(types[b, t])
-    J = cfg.num_joints
+                rows.add_frame(video, key[1], pred3d[b, t], batch["joints3d"][b, t].numpy(),
+                               batch["joints_valid"][b, t].numpy(), pred2d[b, t], batch["joints2d"][b, t].numpy(),
+                               obj[b, t], int(batch["object"][b, t]), batch["hand_type"][b, t, -Hn:].numpy(),
+                               None if types is None else types[b, t])
+    return rows.predictions(num_hands=cfg.num_hands, typed_hands=Hn, num_actions=cfg.num_actions,
+                            has_hand_type=cfg.has_hand_type_head, input_size=(cfg.input_width, cfg.input_height))
 
-    def stack(key, shape, dtype):
-        return np.asarray(frames[key], dtype=dtype).reshape((-1, *shape))
 
-    return Predictions(
-        num_hands=cfg.num_hands, typed_hands=Hn,
-        window_video=w_video, window_action=np.asarray(w_action, dtype=np.int64),
-        window_logits=np.asarray(w_logits, dtype=np.float32).reshape(-1, cfg.num_actions),
-        frame_video=frames["video"], frame_index=np.asarray(frames["index"], dtype=np.int64),
-        joints3d_pred_m=stack("pred", (J, 3), np.float64), joints3d_gt_m=stack("gt", (J, 3), np.float64),
-        joints_valid=stack("jvalid", (cfg.num_hands,), bool),
-        object_pred=np.asarray(frames["opred"], dtype=np.int64), object_gt=np.asarray(frames["ogt"], dtype=np.int64),
-        hand_type_pred=stack("tpred", (Hn,), np.int64) if cfg.has_hand_type_head else None,
-        hand_type_gt=stack("tgt", (Hn,), np.int64),
-        joints2d_pred_px=stack("pred2d", (J, 2), np.float64), joints2d_gt_px=stack("gt2d", (J, 2), np.float64),
-        input_width=cfg.input_width, input_height=cfg.input_height,
-    )
+class PredictionRows:
+    """Predictions gathered window by window and frame by frame (a checkpoint's loader here, a
+    bundle's stream in fhtp.train.evaluate_bundle), then stacked into a Predictions."""
+
+    def __init__(self):
+        self.windows: dict[str, list] = {"video": [], "action": [], "logits": []}
+        self.frames: dict[str, list] = {k: [] for k in ("video", "index", "pred", "gt", "jvalid", "pred2d", "gt2d",
+                                                         "opred", "ogt", "tgt", "tpred")}
+
+    def add_window(self, video: str, action: int, logits: np.ndarray) -> None:
+        for key, value in zip(self.windows, (video, action, logits)):
+            self.windows[key].append(value)
+
+    def add_frame(self, video: str, index: int, pred3d, gt3d, joints_valid, pred2d, gt2d, object_pred: int,
+                  object_gt: int, hand_type_gt, hand_type_pred=None) -> None:
+        """One real frame: 3D joints (J, 3) m, 2D joints (J, 2) input pixels, joints_valid
+        (hands,), the typed hands' hand types (Hn,) (hand_type_pred None without a head)."""
+        values = (video, index, pred3d, gt3d, joints_valid, pred2d, gt2d, object_pred, object_gt, hand_type_gt)
+        for key, value in zip(self.frames, values):
+            self.frames[key].append(value)
+        if hand_type_pred is not None:
+            self.frames["tpred"].append(hand_type_pred)
+
+    def predictions(self, *, num_hands: int, typed_hands: int, num_actions: int, has_hand_type: bool,
+                    input_size: tuple[int, int]) -> Predictions:
+        f, J = self.frames, JOINTS_PER_HAND * num_hands
+
+        def stack(key, shape, dtype):
+            return np.asarray(f[key], dtype=dtype).reshape((-1, *shape))
+
+        return Predictions(
+            num_hands=num_hands, typed_hands=typed_hands,
+            window_video=self.windows["video"], window_action=np.asarray(self.windows["action"], dtype=np.int64),
+            window_logits=np.asarray(self.windows["logits"], dtype=np.float32).reshape(-1, num_actions),
+            frame_video=f["video"], frame_index=np.asarray(f["index"], dtype=np.int64),
+            joints3d_pred_m=stack("pred", (J, 3), np.float64), joints3d_gt_m=stack("gt", (J, 3), np.float64),
+            joints_valid=stack("jvalid", (num_hands,), bool),
+            object_pred=np.asarray(f["opred"], dtype=np.int64), object_gt=np.asarray(f["ogt"], dtype=np.int64),
+            hand_type_pred=stack("tpred", (typed_hands,), np.int64) if has_hand_type else None,
+            hand_type_gt=stack("tgt", (typed_hands,), np.int64),
+            joints2d_pred_px=stack("pred2d", (J, 2), np.float64), joints2d_gt_px=stack("gt2d", (J, 2), np.float64),
+            input_width=int(input_size[0]), input_height=int(input_size[1]),
+        )
 
 
 def autocast(device: torch.device, enabled: bool):

@@ -29,8 +29,8 @@ from fhtp.runtime.sources import ImageSequenceSource
 from .data.augment import project
 from .data.dataset import describe_dataset, load_split, pose_annotated
 from .data.sequences import SequenceRecord
-from .evaluate import EvalReport, Predictions, compute_report, write_report
-from .experiment import data_facts
+from .evaluate import EvalReport, Predictions, PredictionRows, compute_report, write_report
+from .experiment import data_misfit
 
 MANIFEST = "manifest.json"
 
@@ -53,14 +53,10 @@ def bundle_labels(engine: Engine) -> tuple[Labels, Taxonomy]:
 
 def check_fits(engine: Engine, data: str, root: str | Path, labels: Labels, taxonomy: Taxonomy) -> None:
     """The bundle's label space against the data's: one line naming what differs."""
-    info = describe_dataset(data, root, taxonomy)
-    config = engine.manifest.config
-    facts = data_facts(info, taxonomy)
-    wrong = [f"{k}={config.get(k)} but the data has {facts[k]}" for k in facts if config.get(k) != facts[k]]
-    if wrong:
-        raise BundleEvalError(f"{engine.folder}: the bundle does not fit {root} ({'; '.join(wrong)})")
-    if info.labels.actions != labels.actions or info.labels.objects != labels.objects:
-        raise BundleEvalError(f"{engine.folder}: the bundle's action/object names differ from those of {root}")
+    misfit = data_misfit(engine.manifest.config, labels, describe_dataset(data, root, taxonomy), taxonomy, root,
+                         what="bundle")
+    if misfit:
+        raise BundleEvalError(f"{engine.folder}: {misfit}")
 
 
 def stream_record(engine: Engine, record: SequenceRecord) -> tuple[list[FrameResult], list[ActionResult], np.ndarray]:
@@ -89,52 +85,23 @@ def predict_bundle(engine: Engine, records: list[SequenceRecord],
     """Stream every record through the engine; gather what fhtp.train.evaluate reduces."""
     hands = len(engine.hands)
     typed = len(engine.typed_hands)
-    A = len(engine.labels.actions)
-    J = 21 * hands
-    w_video, w_action, w_logits = [], [], []
-    f: dict[str, list] = {k: [] for k in ("video", "index", "pred", "gt", "jvalid", "opred", "ogt", "tpred", "tgt",
-                                          "pred2d", "gt2d")}
+    rows = PredictionRows()
     for i, rec in enumerate(records):
         frames, actions, input_camera = stream_record(engine, rec)
         for a in actions:
-            w_video.append(rec.sequence)
-            w_action.append(int(rec.action))
-            w_logits.append(np.log(np.maximum(a.action_prob.astype(np.float64), 1e-30)))
+            rows.add_window(rec.sequence, int(rec.action), np.log(np.maximum(a.action_prob.astype(np.float64), 1e-30)))
         for r in frames:
             t = r.frame_index
             gt3d = rec.joints3d_m[t].astype(np.float64)
-            f["video"].append(rec.sequence)
-            f["index"].append(int(rec.frame_ids[t]))
-            f["pred"].append(np.concatenate([h.joints3d_m for h in r.hands], axis=0))
-            f["gt"].append(gt3d)
-            f["jvalid"].append(pose_annotated(gt3d, rec.joints_valid[t]))
-            f["pred2d"].append(r.joints2d_input)
-            f["gt2d"].append(project(gt3d, input_camera))
-            f["opred"].append(int(np.argmax(r.object_prob)))
-            f["ogt"].append(int(rec.object[t]))
-            f["tgt"].append(rec.hand_type[t, hands - typed:])
-            if r.hand_type_prob is not None:
-                f["tpred"].append(np.argmax(r.hand_type_prob, axis=-1))
+            rows.add_frame(rec.sequence, int(rec.frame_ids[t]), np.concatenate([h.joints3d_m for h in r.hands], axis=0),
+                           gt3d, pose_annotated(gt3d, rec.joints_valid[t]), r.joints2d_input,
+                           project(gt3d, input_camera), int(np.argmax(r.object_prob)), int(rec.object[t]),
+                           rec.hand_type[t, hands - typed:],
+                           None if r.hand_type_prob is None else np.argmax(r.hand_type_prob, axis=-1))
         if progress is not None:
             progress(i + 1, len(records), rec.sequence)
-
-    def stack(key, shape, dtype):
-        return np.asarray(f[key], dtype=dtype).reshape((-1, *shape))
-
-    width, height = engine.input_size
-    return Predictions(
-        num_hands=hands, typed_hands=typed,
-        window_video=w_video, window_action=np.asarray(w_action, dtype=np.int64),
-        window_logits=np.asarray(w_logits, dtype=np.float32).reshape(-1, A),
-        frame_video=f["video"], frame_index=np.asarray(f["index"], dtype=np.int64),
-        joints3d_pred_m=stack("pred", (J, 3), np.float64), joints3d_gt_m=stack("gt", (J, 3), np.float64),
-        joints_valid=stack("jvalid", (hands,), bool),
-        object_pred=np.asarray(f["opred"], dtype=np.int64), object_gt=np.asarray(f["ogt"], dtype=np.int64),
-        hand_type_pred=stack("tpred", (typed,), np.int64) if engine.has_hand_type else None,
-        hand_type_gt=stack("tgt", (typed,), np.int64),
-        joints2d_pred_px=stack("pred2d", (J, 2), np.float64), joints2d_gt_px=stack("gt2d", (J, 2), np.float64),
-        input_width=int(width), input_height=int(height),
-    )
+    return rows.predictions(num_hands=hands, typed_hands=typed, num_actions=len(engine.labels.actions),
+                            has_hand_type=engine.has_hand_type, input_size=engine.input_size)
 
 
 def evaluate_bundle(bundle: str | Path, data: str, root: str | Path, split: str = "test", *,

@@ -49,6 +49,18 @@ def data_facts(dataset, taxonomy: Taxonomy) -> dict[str, int]:
             "num_objects": len(dataset.labels.objects), "num_hand_types": len(taxonomy)}
 
 
+def data_misfit(config: dict, labels, info, taxonomy: Taxonomy, root, what: str = "model") -> str | None:
+    """Why a trained model (its config as a dict, its Labels) does not fit a dataset (the data
+    layer's DatasetInfo of root), in a phrase; None when it fits. what: "model" or "bundle"."""
+    facts = data_facts(info, taxonomy)
+    wrong = [f"{k}={config.get(k)} but the data has {facts[k]}" for k in facts if config.get(k) != facts[k]]
+    if wrong:
+        return f"the {what} does not fit {root} ({'; '.join(wrong)})"
+    if info.labels.actions != labels.actions or info.labels.objects != labels.objects:
+        return f"the {what}'s action/object names differ from those of {root}"
+    return None
+
+
 def fit_config_to_data(cfg: FHTPConfig, facts: dict[str, int], user_set: dict[str, object], source: str) -> FHTPConfig:
     """cfg with the dataset's label-space sizes; a user override that says otherwise is an error."""
     for key in DATA_FIELDS:

@@ -384,11 +384,11 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
 def mix_in_frames(clip_batches, frame_loader, every: int):
     """(batch, segment_length) pairs: the clip batches, and after every `every` of them one
     batch of the single-frame loader (segment_length 1), which starts over when it runs out."""
-    frames = None
+    frames = iter(())
     for i, batch in enumerate(clip_batches, 1):
         yield batch, None
         if i % every == 0:
-            frame_batch = next(frames, None) if frames is not None else None
+            frame_batch = next(frames, None)
             if frame_batch is None:
                 frames = iter(frame_loader)
                 frame_batch = next(frames)

@@ -74,18 +74,9 @@ class CalibrationSource:
 
 
 def prepare_frame(bgr: np.ndarray, cfg: FHTPConfig) -> np.ndarray:
-    """A BGR image of any size -> (H, W, 3) uint8 at the input size in the config's colour order."""
-    import cv2
+    """A BGR image of any size -> (H, W, 3) uint8 at the input size in the config's colour
+    order, cropped and resized as the runtime prepares a frame."""
+    from fhtp.runtime.geometry import FrameGeometry
 
-    h, w = bgr.shape[:2]
-    target = cfg.input_width / cfg.input_height
-    if w / h > target:  # too wide: crop the sides
-        new_w = int(round(h * target))
-        x0 = (w - new_w) // 2
-        bgr = bgr[:, x0:x0 + new_w]
-    elif w / h < target:  # too tall: crop top and bottom
-        new_h = int(round(w / target))
-        y0 = (h - new_h) // 2
-        bgr = bgr[y0:y0 + new_h]
-    resized = cv2.resize(bgr, (cfg.input_width, cfg.input_height), interpolation=cv2.INTER_AREA)
-    return resized[..., ::-1].copy() if cfg.color_order == "RGB" else resized
+    geometry = FrameGeometry.plan(bgr.shape[1], bgr.shape[0], cfg.input_width, cfg.input_height)
+    return geometry.prepare(bgr, np.empty((cfg.input_height, cfg.input_width, 3), np.uint8), cfg.color_order)

@@ -178,6 +178,13 @@ class FrameGeometry:
         """Input pixels per source pixel, (sx, sy)."""
         return self.input_size[0] / self.crop[2], self.input_size[1] / self.crop[3]
 
+    def affine(self) -> np.ndarray:
+        """(3, 3) float64 map of homogeneous source pixels to input pixels: the crop, then the
+        resize. Left-multiplied onto a camera matrix at the source size, it gives the input's."""
+        sx, sy = self.scale
+        x0, y0 = self.crop[0], self.crop[1]
+        return np.array([[sx, 0.0, -x0 * sx], [0.0, sy, -y0 * sy], [0.0, 0.0, 1.0]])
+
     def intrinsics_to_input(self, source: Intrinsics) -> Intrinsics:
         """Source-resolution intrinsics -> intrinsics of the model input."""
         if (source.width, source.height) != self.source_size:

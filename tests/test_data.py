@@ -98,6 +98,35 @@ def test_frames_resize_to_the_input_with_matching_intrinsics(fpha_tree):
     assert np.allclose(item["joints2d"][0].numpy(), native * [sx, sy], atol=1e-3)
 
 
+
+@pytest.mark.parametrize("cached", [False, True])
+def test_another_aspect_is_cropped_as_the_runtime_crops_it(fpha_tree, tmp_path, cached):
+    """A 4:3 input from 16:9 frames: the frames, camera and 2D targets of the runtime's
+    centre crop (fhtp.runtime.geometry), not of a stretched frame."""
+    from fhtp.runtime.geometry import FrameGeometry, Intrinsics
+
+    cfg = small_cfg(input_width=48, input_height=36)
+    cache = tmp_path / "cache" if cached else None
+    item = open_dataset("synth", fpha_tree, "test", cfg, training=False, cache_dir=cache)[0]
+    ds = open_dataset("synth", fpha_tree, "test", cfg, training=False)
+    rec = ds.records[0]
+    geometry = FrameGeometry.plan(*rec.image_size, *cfg.input_size)
+    assert geometry.crop[0] > 0  # the sides are cut
+    expected = geometry.prepare(cv2.imread(rec.frame_paths[0]), np.empty((36, 48, 3), np.uint8), "RGB")
+    assert np.array_equal(item["frames"][0].numpy(), expected)
+    K = rec.intrinsics
+    camera = geometry.intrinsics_to_input(Intrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], *rec.image_size))
+    assert np.allclose(item["intrinsics"].numpy(), camera.matrix(), atol=1e-4)
+    native = project(rec.joints3d_m[:1], rec.intrinsics)[0]
+    assert np.allclose(item["joints2d"][0].numpy(), geometry.to_input(native), atol=1e-3)
+
+
+
+def test_frames_come_in_the_configs_colour_order(fpha_tree):
+    rgb = open_dataset("synth", fpha_tree, "test", small_cfg(), training=False)[0]["frames"]
+    bgr = open_dataset("synth", fpha_tree, "test", small_cfg(color_order="BGR"), training=False)[0]["frames"]
+    assert torch.equal(bgr, rgb.flip(-1)) and not torch.equal(bgr, rgb)
+
 def _dot_record(tmp_path: Path) -> tuple[SequenceRecord, np.ndarray]:
     """A sequence of frames with one white dot drawn where its (single) 3D joint projects."""
     W, H, T = 192, 108, 6

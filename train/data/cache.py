@@ -1,11 +1,12 @@
 """Decoding frames at the model's input size, with an optional on-disk cache.
 
-Without a cache every clip decodes its K frames from the dataset's images and resizes
-them. With `cache_dir`, the first use of a sequence decodes all its frames once, resizes
-them to the input size and stores them as one uint8 array (T, H, W, 3) RGB in
-`<cache_dir>/<W>x<H>/<key>.npy`; later clips read their frames from it.
-The key hashes the frame paths and the first and last files' sizes and mtimes, so a
-changed dataset is decoded again (by a later run: a FrameSource hashes each record once, and
+Frames become the input as the runtime makes them (fhtp.runtime.geometry.FrameGeometry):
+a centre crop to the input's aspect ratio, then a resize, so that a model trains on the
+pixels it will see. Without a cache every clip decodes its K frames from the dataset's images.
+With `cache_dir`, the first use of a sequence decodes all its frames once and stores them as
+one uint8 array (T, H, W, 3) RGB in `<cache_dir>/<W>x<H>/<key>.npy`; later clips read their
+frames from it. The key hashes the frame paths, the first and last files' sizes and mtimes
+and any crop, so a changed dataset is decoded again (by a later run: a FrameSource hashes each record once, and
 remembers where each cache file's frames start). Files are written to a temporary name and
 renamed, so parallel workers never read half a file.
 
@@ -22,18 +23,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from fhtp.runtime.geometry import FrameGeometry
+
 from .sequences import DataError, SequenceRecord
 
 
-def decode_resized(path: str, size: tuple[int, int]) -> np.ndarray:
-    """One image file -> (H, W, 3) uint8 RGB at size (W, H)."""
+def decode_prepared(path: str, size: tuple[int, int]) -> np.ndarray:
+    """One image file -> (H, W, 3) uint8 RGB at the input size (W, H), cropped and resized
+    as the runtime does."""
     img = cv2.imread(path, cv2.IMREAD_COLOR)
     if img is None:
         raise DataError(f"{path}: missing or unreadable frame")
-    if (img.shape[1], img.shape[0]) != tuple(size):
-        interp = cv2.INTER_AREA if img.shape[1] > size[0] else cv2.INTER_LINEAR
-        img = cv2.resize(img, tuple(size), interpolation=interp)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    geometry = FrameGeometry.plan(img.shape[1], img.shape[0], *size)
+    return geometry.prepare(img, np.empty((size[1], size[0], 3), np.uint8), "RGB")
 
 
 class FrameSource:
@@ -58,6 +60,9 @@ class FrameSource:
             except OSError:
                 raise DataError(f"{p}: missing frame") from None
             h.update(f"{st.st_size}:{st.st_mtime_ns}".encode())
+        crop = FrameGeometry.plan(*rec.image_size, *self.size).crop
+        if crop[2:] != tuple(rec.image_size):  # frames of the input's aspect keep the keys of before the crop
+            h.update(f"crop:{crop}".encode())
         return h.hexdigest()[:24]
 
     def cache_path(self, rec: SequenceRecord) -> Path | None:
@@ -77,7 +82,7 @@ class FrameSource:
         W, H = self.size
         arr = np.empty((rec.num_frames, H, W, 3), np.uint8)
         for i, p in enumerate(rec.frame_paths):
-            arr[i] = decode_resized(p, self.size)
+            arr[i] = decode_prepared(p, self.size)
         tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npy")
         np.save(tmp, arr)
         os.replace(tmp, path)
@@ -111,7 +116,7 @@ class FrameSource:
         """(n, H, W, 3) uint8 RGB for frame positions (all >= 0) of rec."""
         path = self.cache_path(rec)
         if path is None:
-            return np.stack([decode_resized(rec.frame_paths[i], self.size) for i in positions]) if len(positions) else \
+            return np.stack([decode_prepared(rec.frame_paths[i], self.size) for i in positions]) if len(positions) else \
                 np.zeros((0, self.size[1], self.size[0], 3), np.uint8)
         W, H = self.size
         offset = self._data_offset.get(path)

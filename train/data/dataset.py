@@ -7,7 +7,8 @@
     records, gaps, meta = load_split(data, root, split, taxonomy)  # the sequences alone (no clips)
 
 `ds[i]` is one clip of K = cfg.clip_length frames taken every cfg.spacing-th frame:
-    frames        uint8 (K, H, W, 3) RGB at the config's input size (H, W)
+    frames        uint8 (K, H, W, 3) in cfg.color_order at the config's input size (H, W),
+                  centre-cropped to its aspect ratio and resized as the runtime does
     valid         bool (K,)                      padding only at the end
     intrinsics    float32 (3, 3) at the input size, after any crop/scale augmentation
     joints2d      float32 (K, J, 2) input pixels (true projection with fx and fy)
@@ -44,6 +45,7 @@ from torch.utils.data import DataLoader, Dataset
 from fhtp.models.checkpoint import Labels
 from fhtp.models.config import FHTPConfig
 from fhtp.models.taxonomy import Taxonomy, load_taxonomy
+from fhtp.runtime.geometry import FrameGeometry
 
 from . import fpha, h2o
 from .augment import (AugmentConfig, SkinColour, augment_frames, augment_intrinsics, hand_masks, project,  # noqa: F401 (project: this module's API too)
@@ -177,8 +179,7 @@ class ClipDataset(Dataset):
         W, H = cfg.input_size
         frames = np.zeros((K, H, W, 3), np.uint8)
         frames[:n] = self.source.frames(rec, pos[:n])
-        img_w, img_h = rec.image_size
-        Kin = np.diag([W / img_w, H / img_h, 1.0]) @ rec.intrinsics
+        Kin = input_intrinsics(rec, W, H)
         aug = None
         if rng is not None:
             aug = sample_augment(rng, self.augment, W, H)
@@ -209,6 +210,8 @@ class ClipDataset(Dataset):
         mask = np.repeat(jv, 21, axis=1)
         j2[~mask] = 0.0
         j3[~mask] = 0.0
+        if cfg.color_order == "BGR":  # the frames are RGB until here: the skin re-colouring works in RGB
+            frames = np.ascontiguousarray(frames[..., ::-1])
         return {
             "frames": torch.from_numpy(frames),
             "valid": torch.from_numpy(valid),
@@ -264,6 +267,12 @@ def load_split(data: str, root: str | Path, split: str, taxonomy: Taxonomy, hand
     else:
         _, records = h2o.load_h2o(root, split, _h2o_labels(meta), types, gaps)
     return records, gaps, meta
+
+
+def input_intrinsics(rec: SequenceRecord, width: int, height: int) -> np.ndarray:
+    """(3, 3) float64 intrinsics of rec's frames at the model input (width, height), after the
+    runtime's centre crop and resize (fhtp.runtime.geometry.FrameGeometry)."""
+    return FrameGeometry.plan(*rec.image_size, width, height).affine() @ rec.intrinsics
 
 
 def pose_annotated(joints3d_m: np.ndarray, joints_valid: np.ndarray) -> np.ndarray:

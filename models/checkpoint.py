@@ -18,6 +18,7 @@ from fhtp.runtime.errors import FhtpError
 from .backbone import without_removed_modules
 from .config import ConfigError, FHTPConfig
 from .network import FHTP
+from .safe_unpickle import checkpoint_head
 from .state import load_state_exactly
 from .taxonomy import Taxonomy, load_taxonomy
 
@@ -105,15 +106,8 @@ def resolve_checkpoint(path: str | Path, log: Callable[[str], None] | None = Non
 def read_checkpoint_metadata(path: str | Path) -> dict[str, str]:
     """The metadata strings of an fhtp checkpoint, with a one-line error for anything else."""
     path = Path(path)
-    if not path.exists():
-        raise CheckpointError(f"{path}: checkpoint not found")
-    if path.is_dir():
-        raise CheckpointError(f"{path}: is a folder; pass the .safetensors checkpoint inside it (e.g. {path / 'best.safetensors'})")
-    try:
-        with open(path, "rb") as f:
-            head = f.read(9)
-    except OSError as e:
-        raise CheckpointError(f"{path}: cannot read ({e.strerror})") from None
+    head = checkpoint_head(path, CheckpointError,
+                           f"is a folder; pass the .safetensors checkpoint inside it (e.g. {path / 'best.safetensors'})")
     # A safetensors file opens with its 8-byte header length and then the JSON header's "{";
     # only without that may a leading 0x80 / "PK" mean a pickle (a header length can start so).
     if head[8:9] != b"{" and (head[:1] == b"\x80" or head[:2] == b"PK"):

@@ -143,6 +143,21 @@ def loads(data: bytes, **kwargs) -> Any:
     return Unpickler(io.BytesIO(data), **kwargs).load()
 
 
+def checkpoint_head(path: Path, error: type[Exception], folder_message: str) -> bytes:
+    """The first 9 bytes of a checkpoint file (enough to tell safetensors, zip and legacy
+    pickles apart), or `error` with one line naming the file: not found, a folder
+    (`folder_message`), or unreadable."""
+    if not path.exists():
+        raise error(f"{path}: checkpoint not found")
+    if path.is_dir():
+        raise error(f"{path}: {folder_message}")
+    try:
+        with open(path, "rb") as f:
+            return f.read(9)
+    except OSError as e:
+        raise error(f"{path}: cannot read ({e.strerror})") from None
+
+
 def load_pickled_checkpoint(path: str | Path) -> Any:
     """Read a torch.save file (zip or legacy format) with the restricted unpickler, tensors on the CPU.
 
@@ -151,15 +166,7 @@ def load_pickled_checkpoint(path: str | Path) -> Any:
     code), a safetensors file, or a forbidden global.
     """
     path = Path(path)
-    if not path.exists():
-        raise PickledCheckpointError(f"{path}: checkpoint not found")
-    if path.is_dir():
-        raise PickledCheckpointError(f"{path}: is a folder, not a checkpoint file")
-    try:
-        with open(path, "rb") as f:
-            head = f.read(9)
-    except OSError as e:
-        raise PickledCheckpointError(f"{path}: cannot read ({e.strerror})") from None
+    head = checkpoint_head(path, PickledCheckpointError, "is a folder, not a checkpoint file")
     if head[:2] == b"PK":
         try:
             with zipfile.ZipFile(path) as z:

@@ -30,6 +30,12 @@ from .graph_latency import contract_inputs
 CONV_WEIGHT_INPUT = {"Conv": 1, "FusedConv": 1, "QLinearConv": 3}
 
 
+def significant(x: float, figures: int = 3) -> float:
+    """x to `figures` significant figures: a small kernel's rate or FLOP count stays above 0,
+    where rounding to one decimal gave 0 GOP/s for a small convolution slowed by other work."""
+    return float(f"{x:.{figures}g}")
+
+
 def _shapes(entries) -> list[list[int]]:
     return [next(iter(e.values())) for e in entries or []]
 
@@ -115,8 +121,8 @@ def op_profile(path: Path, feed: dict, threads: int, runs: int, top: int = 8) ->
         "ops": [{"op": op, "ms_per_call": round(ms / calls, 4), "share": round(ms / total, 4) if total else 0.0,
                  "nodes": len(nodes[op])} for op, ms in ops[:top]],
         "convs": [{"kernel": label, "ms_per_call": round(ms / calls, 4), "share": round(ms / total, 4) if total else 0.0,
-                   "gflop_per_call": round(conv_flops[label] / calls / 1e9, 4),
-                   "achieved_gops": round(conv_flops[label] / (ms / 1e3) / 1e9, 1) if ms > 0 else None}
+                   "gflop_per_call": significant(conv_flops[label] / calls / 1e9),
+                   "achieved_gops": significant(conv_flops[label] / (ms / 1e3) / 1e9) if ms > 0 else None}
                   for label, ms in convs],
         "runs": calls,
     }

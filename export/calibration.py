@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from fhtp.models.config import FHTPConfig
+from fhtp.runtime.geometry import FrameGeometry
 
 from .errors import ExportError
 
@@ -76,7 +77,5 @@ class CalibrationSource:
 def prepare_frame(bgr: np.ndarray, cfg: FHTPConfig) -> np.ndarray:
     """A BGR image of any size -> (H, W, 3) uint8 at the input size in the config's colour
     order, cropped and resized as the runtime prepares a frame."""
-    from fhtp.runtime.geometry import FrameGeometry
-
     geometry = FrameGeometry.plan(bgr.shape[1], bgr.shape[0], cfg.input_width, cfg.input_height)
     return geometry.prepare(bgr, np.empty((cfg.input_height, cfg.input_width, 3), np.uint8), cfg.color_order)

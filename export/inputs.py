@@ -141,7 +141,7 @@ _TREES: dict[tuple, Path] = {}
 
 def generated_clips(cfg: FHTPConfig, split: str, which: GeneratedSet) -> tuple[ClipBatch | None, str]:
     """Every evaluation clip of `split` ("train" or "test") of a generated tree (made once per
-    process), or (None, why not) when fhtp.train.data.synth is not importable or its data layer
+    process; its frames in cfg.color_order, as the data layer gives them), or (None, why not) when fhtp.train.data.synth is not importable or its data layer
     refuses what it generated (its own SynthError / DataError; the caller falls back to random
     frames and records why)."""
     try:
@@ -169,10 +169,7 @@ def generated_clips(cfg: FHTPConfig, split: str, which: GeneratedSet) -> tuple[C
             batch = collate_clips([ds[i] for i in range(len(ds))])
     except (SynthError, DataError) as e:
         return None, f"generated clips unavailable: {str(e).splitlines()[0][:200]}"
-    frames = batch["frames"].numpy()
-    if cfg.color_order == "BGR":
-        frames = frames[..., ::-1].copy()
-    return ClipBatch(frames, batch["valid"].numpy(), batch["intrinsics"].numpy().astype(np.float32),
+    return ClipBatch(batch["frames"].numpy(), batch["valid"].numpy(), batch["intrinsics"].numpy().astype(np.float32),
                      f"generated (fhtp-synth, {split} subject)",
                      batch["joints3d"].numpy().astype(np.float32), batch["joints_valid"].numpy()), ""
 

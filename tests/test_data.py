@@ -127,6 +127,17 @@ def test_frames_come_in_the_configs_colour_order(fpha_tree):
     bgr = open_dataset("synth", fpha_tree, "test", small_cfg(color_order="BGR"), training=False)[0]["frames"]
     assert torch.equal(bgr, rgb.flip(-1)) and not torch.equal(bgr, rgb)
 
+
+def test_the_exports_generated_clips_come_in_the_configs_colour_order():
+    """The export's parity and agreement clips are the data layer's, not turned round again."""
+    from fhtp.export.inputs import GeneratedSet, generated_clips
+
+    which = GeneratedSet(actions=1, duration_scale=0.1, seed=0)
+    rgb, why = generated_clips(small_cfg(), "test", which)
+    bgr, _ = generated_clips(small_cfg(color_order="BGR"), "test", which)
+    assert rgb is not None, why
+    assert np.array_equal(bgr.frames, rgb.frames[..., ::-1]) and not np.array_equal(bgr.frames, rgb.frames)
+
 def _dot_record(tmp_path: Path) -> tuple[SequenceRecord, np.ndarray]:
     """A sequence of frames with one white dot drawn where its (single) 3D joint projects."""
     W, H, T = 192, 108, 6

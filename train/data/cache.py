@@ -5,9 +5,10 @@ a centre crop to the input's aspect ratio, then a resize, so that a model trains
 pixels it will see. Without a cache every clip decodes its K frames from the dataset's images.
 With `cache_dir`, the first use of a sequence decodes all its frames once and stores them as
 one uint8 array (T, H, W, 3) RGB in `<cache_dir>/<W>x<H>/<key>.npy`; later clips read their
-frames from it. The key hashes the frame paths, the first and last files' sizes and mtimes
-and any crop, so a changed dataset is decoded again (by a later run: a FrameSource hashes each record once, and
-remembers where each cache file's frames start). Files are written to a temporary name and
+frames from it. The key hashes the frame paths and the first and last files' sizes and
+mtimes, so a changed dataset is decoded again (by a later run: a FrameSource hashes each record
+once, and remembers where each cache file's frames start), and any crop, so that cropped frames
+never read the files of the stretched frames an earlier version cached. Files are written to a temporary name and
 renamed, so parallel workers never read half a file.
 
 Frames are read with one positioned read each, after the file's .npy header has been checked

@@ -97,15 +97,16 @@ class PredictionRows:
                                                          "opred", "ogt", "tgt", "tpred")}
 
     def add_window(self, video: str, action: int, logits: np.ndarray) -> None:
-        for key, value in zip(self.windows, (video, action, logits)):
+        for key, value in (("video", video), ("action", action), ("logits", logits)):
             self.windows[key].append(value)
 
     def add_frame(self, video: str, index: int, pred3d, gt3d, joints_valid, pred2d, gt2d, object_pred: int,
                   object_gt: int, hand_type_gt, hand_type_pred=None) -> None:
         """One real frame: 3D joints (J, 3) m, 2D joints (J, 2) input pixels, joints_valid
         (hands,), the typed hands' hand types (Hn,) (hand_type_pred None without a head)."""
-        values = (video, index, pred3d, gt3d, joints_valid, pred2d, gt2d, object_pred, object_gt, hand_type_gt)
-        for key, value in zip(self.frames, values):
+        values = {"video": video, "index": index, "pred": pred3d, "gt": gt3d, "jvalid": joints_valid, "pred2d": pred2d,
+                  "gt2d": gt2d, "opred": object_pred, "ogt": object_gt, "tgt": hand_type_gt}
+        for key, value in values.items():
             self.frames[key].append(value)
         if hand_type_pred is not None:
             self.frames["tpred"].append(hand_type_pred)

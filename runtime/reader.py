@@ -116,7 +116,10 @@ class FrameReader:
                 if remaining is not None and remaining <= 0:
                     return None
                 self._cond.wait(remaining)
-            return self._ready.popleft() if self._ready else None
+            if not self._ready:
+                return None
+            self._cond.notify_all()  # a file's reader may be waiting for room in the queue
+            return self._ready.popleft()
 
     def release(self, slot: FrameSlot) -> None:
         with self._cond:
@@ -164,7 +167,8 @@ class FrameReader:
             if self.live and len(self._ready) >= self.queue_size:
                 self._free.append(self._ready.popleft())  # drop the oldest: latency must not grow
                 self.frames_dropped += 1
-            while not self._free and not self._stop:
+            # A file waits for room: the pool's spare slots must not grow the queue past queue_size.
+            while (not self._free or len(self._ready) >= self.queue_size) and not self._stop:
                 self._cond.wait()
             return None if self._stop else self._free.popleft()
 

@@ -88,6 +88,8 @@ def test_clip_check_counts_misses_the_2d_error_and_the_action_label(tmp_path):
     # The one label is the first action's: right on its frames, wrong on the second action's.
     assert perfect.action_correct == sum(r["action"] == truth["frames"][0]["action"] for r in sampled)
     assert perfect.action_frames == perfect.frames
+    # It follows the first action at once and never the second.
+    assert (perfect.actions, perfect.actions_followed, perfect.label_lag_frames) == (2, 1, (0, None))
 
     seen = [r["frame"] for r in sampled if r["right"]["in_view"]]
     second = next(r["frame"] for r in sampled if r["action"] != truth["frames"][0]["action"])
@@ -97,6 +99,7 @@ def test_clip_check_counts_misses_the_2d_error_and_the_action_label(tmp_path):
     assert check.missed == 1 and check.label_changes == 0
     assert check.action_frames == check.frames - sampled.index(next(r for r in sampled if r["frame"] == second))
     assert check.action_correct == check.action_frames  # from its first label on, every frame is tap_phone's
+    assert (check.actions_followed, check.label_lag_frames) == (1, (None, 0))  # no label during the first action
     # 2 px at 96 wide is 10 px at 480; the missed frame's joints are shifted too.
     assert check.err2d_median_px == pytest.approx(10.0)
 

@@ -9,7 +9,10 @@ a subject the model never saw, loses the hand).
 Per sampled frame of the right hand: missed (in view, called Invisible), phantom (out of
 view, given a visible type), the 2D joint error where the hand is in view (pixels of a
 480-wide frame, as fhtp-eval reports it), and whether the action label shown at that frame
-(the latest one fhtp-run emitted) is the frame's true action.
+(the latest one fhtp-run emitted) is the frame's true action. Per action of the clip (a run of
+sampled frames with one true action): whether the label shown on its last frame is that action
+(the label followed it), and how many sampled frames of it passed before the label first was
+(its lag): a count of frames hangs on a few frames of one slow change, the followed actions do not.
 """
 from __future__ import annotations
 
@@ -41,6 +44,9 @@ class ClipCheck:
     action_frames: int  # frames after fhtp-run's first action label
     action_correct: int
     label_changes: int
+    actions: int  # runs of sampled frames with one true action
+    actions_followed: int  # actions whose last sampled frame shows that action's label
+    label_lag_frames: tuple[int | None, ...]  # per action: sampled frames before its label first shows; None: never
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -58,7 +64,19 @@ class ClipCheck:
                 f"2D joint error where the hand is in view (px at {REFERENCE_WIDTH_PX} wide): "
                 f"mean {px(self.err2d_mean_px)}, median {px(self.err2d_median_px)}",
                 f"action label right: {share(self.action_correct, self.action_frames)}; "
-                f"the label changed {self.label_changes} times"]
+                f"the label changed {self.label_changes} times",
+                f"actions the label followed: {self.actions_followed} of {self.actions}; sampled frames before "
+                f"each one's label showed: {', '.join('never' if lag is None else str(lag) for lag in self.label_lag_frames)}"]
+
+
+@dataclass
+class _ActionRun:
+    """One run of sampled frames with one true action, as the label shown on them went."""
+
+    action: str
+    frames: int = 0
+    lag: int | None = None  # sampled frames before the label first showed the action
+    last_label: str | None = None
 
 
 def _read_json_lines(path: Path) -> list[dict]:
@@ -98,6 +116,7 @@ def check_clip(results: str | Path, truth: str | Path) -> ClipCheck:
     errors: list[np.ndarray] = []
     label = None
     scored = 0
+    runs: list[_ActionRun] = []
     for row in _read_json_lines(results):
         kind = row.get("type")
         if kind == "action" and row.get("label"):
@@ -122,12 +141,20 @@ def check_clip(results: str | Path, truth: str | Path) -> ClipCheck:
         if label is not None:
             action_frames += 1
             action_correct += label == gt["action"]
+        if not runs or runs[-1].action != gt["action"]:
+            runs.append(_ActionRun(gt["action"]))
+        run = runs[-1]
+        if run.lag is None and label == run.action:
+            run.lag = run.frames
+        run.frames += 1
+        run.last_label = label
     if not scored:
         raise FhtpError(f"{results}: no frame result matches a frame of {truth} (results of another clip?)")
     err = np.concatenate(errors) if errors else None
     return ClipCheck(scored, in_view, missed, out_of_view, phantom,
                      None if err is None else float(err.mean()), None if err is None else float(np.median(err)),
-                     action_frames, action_correct, changes)
+                     action_frames, action_correct, changes, len(runs),
+                     sum(r.last_label == r.action for r in runs), tuple(r.lag for r in runs))
 
 
 @click.command("fhtp-clip-check", cls=FhtpCommand)

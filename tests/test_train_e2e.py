@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import pytest
 import torch
@@ -224,6 +225,24 @@ def test_fhtp_eval_of_a_bundle_streams_the_split_and_agrees_with_its_checkpoint(
     for key in ("object_acc", "hand_type_acc"):
         assert got["summary"][key] == pytest.approx(want["summary"][key], abs=0.01), key
     assert got["pose"]["right"]["camera"]["frames"] == want["pose"]["right"]["camera"]["frames"]
+
+
+def test_fhtp_eval_sample_videos_evaluates_a_fixed_sample_of_the_split(trained_run, exported_run, tree, tmp_path):
+    # 4 of the split's 10 videos, the same 4 for the checkpoint and the bundle.
+    common = ["--data", "synth", "--root", str(tree), "--split", "test", "--threads", "1", "--sample-videos", "4"]
+    checkpoint = CliRunner().invoke(eval_main, [str(trained_run), *common, "--out", str(tmp_path / "c"),
+                                                "--workers", "0"])
+    assert checkpoint.exit_code == 0, checkpoint.output
+    assert "on synth test (a sample of 4 videos)" in checkpoint.output
+    bundle = CliRunner().invoke(eval_main, [str(exported_run), *common, "--out", str(tmp_path / "b")])
+    assert bundle.exit_code == 0, bundle.output
+    progress = re.findall(r"fhtp-eval: (\d+)/(\d+) (\S+)", bundle.stderr)
+    assert [(n, total) for n, total, _ in progress] == [(str(n), "4") for n in range(1, 5)], bundle.stderr
+    reports = [json.loads((tmp_path / folder / "metrics.json").read_text()) for folder in ("c", "b")]
+    for data in reports:
+        assert data["counts"]["videos"] == 4 and data["source"]["sample_videos"] == 4
+    assert reports[0]["counts"]["frames"] == reports[1]["counts"]["frames"]
+    assert len({video for _, _, video in progress}) == 4
 
 
 def test_engine_options_on_a_checkpoint_are_one_line(trained_run, tree):

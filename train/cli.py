@@ -185,6 +185,9 @@ def _label_sizes(cfg) -> dict:
               help="Where metrics.json, metrics.md and the PNGs go (default: beside the checkpoint, eval-SPLIT/; "
                    "for a bundle eval-SPLIT-BUNDLE/ in the working folder).")
 @click.option("--per-action", is_flag=True, help="Add a breakdown by ground-truth action.")
+@click.option("--sample-videos", type=click.IntRange(min=1), metavar="N",
+              help="Evaluate N of the split's videos, drawn at random with a fixed seed: a sample of a large split, "
+                   "such as the training split when the question is how well the model fits it.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=4, show_default=True)
 @click.option("--workers", type=click.IntRange(min=0), default=2, show_default=True)
 @click.option("--cache-dir", type=click.Path(file_okay=False), help="Decoded-frame cache of the data layer.")
@@ -200,8 +203,8 @@ def _label_sizes(cfg) -> dict:
 @click.option("--allow-low-agreement", is_flag=True,
               help="A bundle only: evaluate a precision whose agreement with FP32, measured at export, is below "
                    "its bound (how much it costs on the split is what this measures).")
-def eval_main(checkpoint, data_kind, root, split, out_dir, per_action, batch_size, workers, cache_dir, hand_type_labels,
-              device, amp, threads, engine, precision, allow_low_agreement):
+def eval_main(checkpoint, data_kind, root, split, out_dir, per_action, sample_videos, batch_size, workers, cache_dir,
+              hand_type_labels, device, amp, threads, engine, precision, allow_low_agreement):
     """Evaluate CHECKPOINT on one split: JSON, Markdown and PNG plots. CHECKPOINT is an fhtp
     .safetensors, a run folder (its best.safetensors), or an exported bundle's folder, which is
     streamed video by video through the runtime as fhtp-run does (--engine, --precision)."""
@@ -223,7 +226,8 @@ def eval_main(checkpoint, data_kind, root, split, out_dir, per_action, batch_siz
                                      f"{' and '.join(given)} apply to checkpoints", param_hint=given[0])
         options = EngineOptions(engine=engine or "ort", precision=precision or "fp32", intra_op_threads=threads or 0,
                                 allow_low_agreement=allow_low_agreement)
-        _eval_bundle(checkpoint, data_kind, root, split, out_dir, per_action, hand_type_labels, options)
+        _eval_bundle(checkpoint, data_kind, root, split, out_dir, per_action, hand_type_labels, options,
+                     sample_videos)
         return
     given = [name for name, value in (("--engine", engine), ("--precision", precision),
                                       ("--allow-low-agreement", allow_low_agreement or None)) if value is not None]
@@ -235,14 +239,20 @@ def eval_main(checkpoint, data_kind, root, split, out_dir, per_action, batch_siz
     checkpoint = resolve_checkpoint(checkpoint, log=lambda line: click.echo(f"fhtp-eval: {line}", err=True))
     report, paths = evaluate_checkpoint(checkpoint, data_kind, root, split, out_dir=out_dir, per_action=per_action,
                                         batch_size=batch_size, workers=workers, cache_dir=cache_dir,
-                                        hand_type_labels=hand_type_labels, device=device, amp=amp)
+                                        hand_type_labels=hand_type_labels, device=device, amp=amp,
+                                        sample_videos=sample_videos)
     from .evaluate import report_markdown
 
-    click.echo(report_markdown(report, title=f"{Path(checkpoint).name} on {data_kind} {split}"))
+    title = f"{Path(checkpoint).name} on {data_kind} {_split_name(split, sample_videos)}"
+    click.echo(report_markdown(report, title=title))
     click.echo(f"wrote {', '.join(str(p) for p in paths)}", err=True)
 
 
-def _eval_bundle(bundle, data_kind, root, split, out_dir, per_action, hand_type_labels, options):
+def _split_name(split: str, sample_videos: int | None) -> str:
+    return split if sample_videos is None else f"{split} (a sample of {sample_videos} videos)"
+
+
+def _eval_bundle(bundle, data_kind, root, split, out_dir, per_action, hand_type_labels, options, sample_videos=None):
     from .evaluate import report_markdown
     from .evaluate_bundle import evaluate_bundle
 
@@ -250,16 +260,20 @@ def _eval_bundle(bundle, data_kind, root, split, out_dir, per_action, hand_type_
         click.echo(f"fhtp-eval: {done}/{total} {video}", err=True)
 
     report, paths = evaluate_bundle(bundle, data_kind, root, split, options=options, out_dir=out_dir,
-                                    per_action=per_action, hand_type_labels=hand_type_labels, progress=progress)
-    title = f"bundle {Path(bundle).name} ({options.engine}, {options.precision}) on {data_kind} {split}"
+                                    per_action=per_action, hand_type_labels=hand_type_labels, progress=progress,
+                                    sample_videos=sample_videos)
+    title = (f"bundle {Path(bundle).name} ({options.engine}, {options.precision}) on {data_kind} "
+             f"{_split_name(split, sample_videos)}")
     click.echo(report_markdown(report, title=title))
     click.echo(f"wrote {', '.join(str(p) for p in paths)}", err=True)
 
 
 def evaluate_checkpoint(checkpoint, data_kind: str, root: str, split: str = "test", *, out_dir=None,
                         per_action: bool = False, batch_size: int = 4, workers: int = 0, cache_dir=None,
-                        hand_type_labels=None, device: str = "cpu", amp: bool = False):
-    """Load, check against the data, predict, report. Returns (EvalReport, written paths)."""
+                        hand_type_labels=None, device: str = "cpu", amp: bool = False,
+                        sample_videos: int | None = None):
+    """Load, check against the data, predict, report (sample_videos:
+    fhtp.train.data.dataset.load_split). Returns (EvalReport, written paths)."""
 
     from fhtp.models.checkpoint import CheckpointError, load_checkpoint
 
@@ -274,7 +288,7 @@ def evaluate_checkpoint(checkpoint, data_kind: str, root: str, split: str = "tes
     if misfit:
         raise CheckpointError(f"{checkpoint}: {misfit}")
     spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir, hand_type_labels=hand_type_labels)
-    dataset = open_split(spec, split, cfg, ckpt.taxonomy, training=False)
+    dataset = open_split(spec, split, cfg, ckpt.taxonomy, training=False, sample_videos=sample_videos)
     ctx_device = _device(device).device
     model = ckpt.model.to(ctx_device)
     loader = clip_loader(dataset, batch_size=batch_size, workers=workers)
@@ -282,7 +296,8 @@ def evaluate_checkpoint(checkpoint, data_kind: str, root: str, split: str = "tes
                             subjects={r.sequence: r.subject for r in dataset.records})
     out = Path(out_dir) if out_dir else Path(checkpoint).resolve().parent / f"eval-{split}"
     paths = write_report(report, out, ckpt.labels, extra={"checkpoint": str(checkpoint), "data": data_kind,
-                                                           "root": str(root), "split": split})
+                                                           "root": str(root), "split": split,
+                                                           "sample_videos": sample_videos})
     return report, paths
 
 

@@ -107,16 +107,18 @@ def predict_bundle(engine: Engine, records: list[SequenceRecord],
 def evaluate_bundle(bundle: str | Path, data: str, root: str | Path, split: str = "test", *,
                     options: EngineOptions | None = None, out_dir: str | Path | None = None,
                     per_action: bool = False, hand_type_labels: str | Path | None = None,
-                    progress: Callable[[int, int, str], None] | None = None) -> tuple[EvalReport, list[Path]]:
-    """Load the bundle, check it against the data, stream the split, report. Returns
-    (EvalReport, written paths); out_dir defaults to eval-SPLIT-BUNDLE in the working folder
-    (never inside the bundle, whose files are hashed)."""
+                    progress: Callable[[int, int, str], None] | None = None,
+                    sample_videos: int | None = None) -> tuple[EvalReport, list[Path]]:
+    """Load the bundle, check it against the data, stream the split (sample_videos:
+    fhtp.train.data.dataset.load_split), report. Returns (EvalReport, written paths); out_dir
+    defaults to eval-SPLIT-BUNDLE in the working folder (never inside the bundle, whose files
+    are hashed)."""
     bundle = Path(bundle)
     options = options or EngineOptions()
     engine = Engine.load(bundle, options)
     labels, taxonomy = bundle_labels(engine)
     check_fits(engine, data, root, labels, taxonomy)
-    records, _, _ = load_split(data, root, split, taxonomy, hand_type_labels)
+    records, _, _ = load_split(data, root, split, taxonomy, hand_type_labels, sample_videos=sample_videos)
     if not records:
         raise BundleEvalError(f"{root}: split {split!r} has no videos")
     preds = predict_bundle(engine, records, progress)
@@ -124,5 +126,6 @@ def evaluate_bundle(bundle: str | Path, data: str, root: str | Path, split: str 
     out = Path(out_dir) if out_dir else Path.cwd() / f"eval-{split}-{bundle.resolve().name}"
     paths = write_report(report, out, labels, extra={"bundle": str(bundle), "engine": options.engine,
                                                      "precision": engine.precision_used, "data": data,
-                                                     "root": str(root), "split": split})
+                                                     "root": str(root), "split": split,
+                                                     "sample_videos": sample_videos})
     return report, paths

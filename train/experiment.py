@@ -34,13 +34,14 @@ class DataSpec:
 
 
 def open_split(spec: DataSpec, split: str, cfg: FHTPConfig, taxonomy: Taxonomy, *, training: bool, seed: int = 0,
-               augment=None):
+               augment=None, sample_videos: int | None = None):
     """The data layer's dataset for one split (see the clip-batch contract); augment: an
-    AugmentConfig for a training split (None: the default)."""
+    AugmentConfig for a training split (None: the default); sample_videos: load_split's."""
     from .data.dataset import open_dataset
 
     return open_dataset(spec.data, spec.root, split, cfg, training=training, cache_dir=spec.cache_dir, seed=seed,
-                        taxonomy=taxonomy, hand_type_labels=spec.hand_type_labels, augment=augment)
+                        taxonomy=taxonomy, hand_type_labels=spec.hand_type_labels, augment=augment,
+                        sample_videos=sample_videos)
 
 
 def data_facts(dataset, taxonomy: Taxonomy) -> dict[str, int]:

@@ -230,15 +230,16 @@ class ClipDataset(Dataset):
 def open_dataset(data: str, root: str | Path, split: str, cfg: FHTPConfig, *, training: bool,
                  cache_dir: str | Path | None = None, seed: int = 0, taxonomy: Taxonomy | None = None,
                  hand_type_labels: str | Path | None = None, augment: AugmentConfig | None = None,
-                 eval_stride: int | None = None) -> ClipDataset:
-    """One split of a dataset as clips for cfg (see the module doc). Errors: DataError."""
+                 eval_stride: int | None = None, sample_videos: int | None = None) -> ClipDataset:
+    """One split of a dataset as clips for cfg (see the module doc); sample_videos: see
+    load_split. Errors: DataError."""
     root = Path(root)
     taxonomy = taxonomy or load_taxonomy(cfg.taxonomy)
     info = describe_dataset(data, root, taxonomy)
     if cfg.num_hands != info.num_hands:
         raise DataError(f"{root}: the {info.format.upper()} data has {info.num_hands} hand(s) but the config has "
                         f"num_hands={cfg.num_hands}; set num_hands={info.num_hands}")
-    records, gaps, meta = load_split(data, root, split, taxonomy, hand_type_labels, info)
+    records, gaps, meta = load_split(data, root, split, taxonomy, hand_type_labels, info, sample_videos)
     # Only training re-colours: evaluation splits carry no skin colours.
     skin, tones = synth_skin_colours(meta, records) if meta is not None and training else ({}, ())
     return ClipDataset(records, info, cfg, training=training, cache_dir=cache_dir, seed=seed, augment=augment,
@@ -246,9 +247,13 @@ def open_dataset(data: str, root: str | Path, split: str, cfg: FHTPConfig, *, tr
 
 
 def load_split(data: str, root: str | Path, split: str, taxonomy: Taxonomy, hand_type_labels: str | Path | None = None,
-               info: DatasetInfo | None = None) -> tuple[list[SequenceRecord], GapLog, dict | None]:
+               info: DatasetInfo | None = None,
+               sample_videos: int | None = None) -> tuple[list[SequenceRecord], GapLog, dict | None]:
     """The sequences of one split with their ground truth, the gaps masked while reading them,
-    and a generated tree's synth_summary.json (None for the real datasets). Errors: DataError."""
+    and a generated tree's synth_summary.json (None for the real datasets). sample_videos: keep
+    that many sequences alone, drawn at random with a fixed seed and kept in the split's order (a
+    sample of a large split, such as the training split when the question is how well a model
+    fits it; a stride would alias with the split's subject/action/sequence order). Errors: DataError."""
     root = Path(root)
     info = info or describe_dataset(data, root, taxonomy)
     if hand_type_labels is None and (root / DEFAULT_HAND_TYPES).is_dir():
@@ -266,6 +271,9 @@ def load_split(data: str, root: str | Path, split: str, taxonomy: Taxonomy, hand
         _, records = fpha.load_fpha(root, split, types, gaps, val_subjects)
     else:
         _, records = h2o.load_h2o(root, split, _h2o_labels(meta), types, gaps)
+    if sample_videos is not None and sample_videos < len(records):
+        keep = np.random.default_rng(0).choice(len(records), size=sample_videos, replace=False)
+        records = [records[i] for i in sorted(keep)]
     return records, gaps, meta
 
 

@@ -13,7 +13,7 @@ from support import small_config
 from fhtp.models.checkpoint import load_checkpoint
 from fhtp.models.network import FHTP
 from fhtp.models.taxonomy import load_taxonomy
-from fhtp.train.loop import RunError, fit, read_metrics
+from fhtp.train.loop import RunError, choose_best, fit, read_metrics
 from fhtp.train.optim import TrainConfig
 
 INTRINSICS = {"fx": 1395.7, "fy": 1395.7, "cx": 935.7, "cy": 540.7, "width": 1920, "height": 1080}
@@ -112,3 +112,23 @@ def test_mix_in_frames_puts_a_frame_batch_after_every_n_clip_batches_and_starts_
     assert pairs == [("c1", None), ("c2", None), ("f1", 1), ("c3", None), ("c4", None), ("f2", 1), ("c5", None)]
     pairs = list(mix_in_frames(["c1", "c2", "c3"], ["f1"], every=1))
     assert pairs == [("c1", None), ("f1", 1), ("c2", None), ("f1", 1), ("c3", None), ("f1", 1)]
+
+
+def _epoch(epoch, stage, action, mepe):
+    return {"epoch": epoch, "stage": stage, "elapsed_s": 10.0 * epoch,
+            "val": {"action_video_acc": action, "mepe_mm": mepe}}
+
+
+def test_the_best_epoch_of_the_single_frame_stage_is_the_lowest_mepe_and_any_clip_epoch_beats_it():
+    # The single-frame stage leaves the action head untrained: its action accuracy is chance
+    # (3.3 % against 2.2 % here) and must not pick epoch 2 over epoch 4's better pose.
+    best, improved = choose_best({}, _epoch(2, "frames", 0.033, 51.8), has_val=True)
+    assert improved and best["epoch"] == 2
+    best, improved = choose_best(best, _epoch(4, "frames", 0.022, 48.8), has_val=True)
+    assert improved and best["epoch"] == 4
+    best, improved = choose_best(best, _epoch(6, "clips", 0.30, 60.0), has_val=True)
+    assert improved and best["epoch"] == 6  # a trained action head, however poor, ranks above
+    best, improved = choose_best(best, _epoch(7, "clips", 0.30, 55.0), has_val=True)
+    assert improved and best["epoch"] == 7  # equal action: the lower MEPE
+    best, improved = choose_best(best, _epoch(8, "clips", 0.20, 40.0), has_val=True)
+    assert not improved and best["epoch"] == 7

@@ -61,11 +61,13 @@ class FitResult:
     history: list[dict] = field(default_factory=list)  # this call's metrics lines
 
 
-def selection_score(summary: dict) -> tuple[float, float]:
-    """Validation ranking: action accuracy per video first, then lower MEPE."""
-    acc = summary.get("action_video_acc")
+def selection_score(summary: dict, action_trained: bool = True) -> tuple[float, float, float]:
+    """Validation ranking: an epoch after the action head has trained (a clip epoch) above one
+    before (the single-frame stage trains every head but the action's, whose accuracy is then
+    chance), then action accuracy per video, then lower MEPE."""
+    acc = summary.get("action_video_acc") if action_trained else None
     mepe = summary.get("mepe_mm")
-    return (-1.0 if acc is None else acc, -math.inf if mepe is None else -mepe)
+    return (float(action_trained), -1.0 if acc is None else acc, -math.inf if mepe is None else -mepe)
 
 
 class TrainStep:
@@ -418,15 +420,18 @@ def _train_epoch(ddp_model: torch.nn.Module, train_step: "TrainStep", batches, e
 def choose_best(best: dict, line: dict, *, has_val: bool) -> tuple[dict, bool]:
     """The best-so-far record after an epoch's metrics line, and whether this epoch is it.
 
-    With a validation split, the best validation score (selection_score); epochs that were
-    not validated (val_every) never replace it. Without a validation split, the latest epoch.
+    With a validation split, the best validation score (selection_score, the epoch's stage saying
+    whether the action head has trained; a record without a stage, from a run before it was
+    kept, counts as trained); epochs that were not validated (val_every) never replace it.
+    Without a validation split, the latest epoch.
     """
     if has_val:
         if "val" not in line:
             return best, False
-        if best and selection_score(line["val"]) <= selection_score(best):
+        if best and (selection_score(line["val"], line["stage"] != "frames")
+                     <= selection_score(best, best.get("stage") != "frames")):
             return best, False
-        return {**line["val"], "epoch": line["epoch"], "elapsed_s": line["elapsed_s"]}, True
+        return {**line["val"], "epoch": line["epoch"], "stage": line["stage"], "elapsed_s": line["elapsed_s"]}, True
     return {"epoch": line["epoch"], "elapsed_s": line["elapsed_s"], "train_total": line["train"]["total"]}, True
 
 

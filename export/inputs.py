@@ -141,9 +141,9 @@ _TREES: dict[tuple, Path] = {}
 
 def generated_clips(cfg: FHTPConfig, split: str, which: GeneratedSet) -> tuple[ClipBatch | None, str]:
     """Every evaluation clip of `split` ("train" or "test") of a generated tree (made once per
-    process; its frames in cfg.color_order, as the data layer gives them), or (None, why not) when fhtp.train.data.synth is not importable or its data layer
-    refuses what it generated (its own SynthError / DataError; the caller falls back to random
-    frames and records why)."""
+    process; its frames in cfg.color_order, as the data layer gives them), or (None, why not)
+    when fhtp.train.data.synth is not importable or its data layer refuses what it generated
+    (its own SynthError / DataError; the caller falls back to random frames and records why)."""
     try:
         from fhtp.train.data.dataset import collate_clips, open_dataset
         from fhtp.train.data.sequences import DataError

@@ -138,6 +138,7 @@ def test_the_exports_generated_clips_come_in_the_configs_colour_order():
     assert rgb is not None, why
     assert np.array_equal(bgr.frames, rgb.frames[..., ::-1]) and not np.array_equal(bgr.frames, rgb.frames)
 
+
 def _dot_record(tmp_path: Path) -> tuple[SequenceRecord, np.ndarray]:
     """A sequence of frames with one white dot drawn where its (single) 3D joint projects."""
     W, H, T = 192, 108, 6

@@ -252,7 +252,7 @@ def _split_name(split: str, sample_videos: int | None) -> str:
     return split if sample_videos is None else f"{split} (a sample of {sample_videos} videos)"
 
 
-def _eval_bundle(bundle, data_kind, root, split, out_dir, per_action, hand_type_labels, options, sample_videos=None):
+def _eval_bundle(bundle, data_kind, root, split, out_dir, per_action, hand_type_labels, options, sample_videos):
     from .evaluate import report_markdown
     from .evaluate_bundle import evaluate_bundle
 

@@ -58,6 +58,7 @@ class ClipCheck:
         def px(v: float | None) -> str:
             return "n/a" if v is None else f"{v:.1f} px"
 
+        lags = ["never" if lag is None else str(lag) for lag in self.label_lag_frames]
         return [f"{self.frames} sampled frames",
                 f"hand in view, called {INVISIBLE}: {share(self.missed, self.in_view)}",
                 f"hand out of view, given a visible type: {share(self.phantom, self.out_of_view)}",
@@ -66,7 +67,7 @@ class ClipCheck:
                 f"action label right: {share(self.action_correct, self.action_frames)}; "
                 f"the label changed {self.label_changes} times",
                 f"actions the label followed: {self.actions_followed} of {self.actions}; sampled frames before "
-                f"each one's label showed: {', '.join('never' if lag is None else str(lag) for lag in self.label_lag_frames)}"]
+                f"each one's label showed: {', '.join(lags)}"]
 
 
 @dataclass

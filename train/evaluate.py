@@ -97,8 +97,9 @@ class PredictionRows:
                                                          "opred", "ogt", "tgt", "tpred")}
 
     def add_window(self, video: str, action: int, logits: np.ndarray) -> None:
-        for key, value in (("video", video), ("action", action), ("logits", logits)):
-            self.windows[key].append(value)
+        self.windows["video"].append(video)
+        self.windows["action"].append(action)
+        self.windows["logits"].append(logits)
 
     def add_frame(self, video: str, index: int, pred3d, gt3d, joints_valid, pred2d, gt2d, object_pred: int,
                   object_gt: int, hand_type_gt, hand_type_pred=None) -> None:

@@ -33,6 +33,8 @@ def create_backbone(cfg: FHTPConfig) -> nn.Module:
         if source is not None and not Path(source).is_file():
             raise BackboneWeightsError(f"config backbone_pretrained={source!r}: file not found")
         model = timm.create_model(cfg.backbone, pretrained=False, num_classes=0)
+    if cfg.backbone_output_stride != 32:
+        dilate_past(model, cfg.backbone_output_stride, cfg.backbone)
     model = _without_head(model, (cfg.input_height, cfg.input_width))
     if source not in (None, "cache"):
         _load_file(model, Path(source), cfg.backbone)
@@ -80,6 +82,64 @@ def without_removed_modules(state: dict[str, torch.Tensor], backbone: nn.Module,
     head was removed carry it too."""
     dropped = tuple(f"{prefix}{n}." for n in removed_modules(backbone))
     return {k: v for k, v in state.items() if not k.startswith(dropped)} if dropped else state
+
+
+_PROBE_SIDE = 256  # a multiple of 32: every stage's input size is an exact fraction of it
+
+
+def dilate_past(model: nn.Module, output_stride: int, name: str) -> None:
+    """Make the backbone's final map output_stride instead of 32, in place.
+
+    One probe forward records the stride at each convolution's input. A convolution that
+    would take the map past output_stride keeps its dilation and loses its stride; every
+    convolution after it (input stride s > output_stride) dilates by s / output_stride, so its
+    receptive field stays what it was. Weights are unchanged (a pretrained backbone keeps them).
+    """
+    probe = torch.zeros(1, 3, _PROBE_SIDE, _PROBE_SIDE)
+    input_stride: dict[nn.Module, int] = {}
+    pools: list[tuple[str, int]] = []
+
+    def record(module, inputs, _output, module_name=None):
+        s = _PROBE_SIDE // inputs[0].shape[-1]
+        if isinstance(module, nn.Conv2d):
+            input_stride.setdefault(module, s)
+        elif s * _stride_of(module) > output_stride:
+            pools.append((module_name, s))
+
+    hooks = [m.register_forward_hook(lambda mod, i, o, n=n: record(mod, i, o, n))
+             for n, m in model.named_modules() if isinstance(m, (nn.Conv2d, nn.MaxPool2d, nn.AvgPool2d))]
+    was_training = model.training
+    try:
+        with torch.no_grad():
+            model.eval().forward_features(probe)
+    finally:
+        for h in hooks:
+            h.remove()
+        model.train(was_training)
+    if pools:
+        raise ConfigError(f"config backbone_output_stride={output_stride}: backbone {name} downsamples by pooling "
+                          f"past stride {output_stride} ({pools[0][0]}); use 32")
+    for conv, s in input_stride.items():
+        own = conv.stride[0]
+        if s >= output_stride and own > 1:
+            conv.stride = (1, 1)
+        if s > output_stride:
+            conv.dilation = tuple(d * s // output_stride for d in conv.dilation)
+        if type(conv) is nn.Conv2d and not isinstance(conv.padding, str) and (own > 1 or s > output_stride):
+            conv.padding = tuple(d * (k - 1) // 2 for d, k in zip(conv.dilation, conv.kernel_size))
+    for info in getattr(model, "feature_info", []):
+        info["reduction"] = min(info["reduction"], output_stride)
+    with torch.no_grad():
+        got = _PROBE_SIDE // model.eval().forward_features(probe).shape[-1]
+    model.train(was_training)
+    if got != output_stride:
+        raise ConfigError(f"config backbone_output_stride={output_stride}: backbone {name} still reduces by {got} "
+                          "after dilation; use 32")
+
+
+def _stride_of(pool: nn.Module) -> int:
+    s = pool.stride
+    return s[0] if isinstance(s, tuple) else s
 
 
 def _without_head(model: nn.Module, input_hw: tuple[int, int]) -> nn.Module:

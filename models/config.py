@@ -18,6 +18,7 @@ JOINTS_PER_HAND = 21
 HAND_TYPE_FEATURES = ("none", "aux", "probs", "text")
 HAND_TYPE_INPUTS = ("local", "image")
 ENCODER_POOLS = ("avg", "flatten")
+OUTPUT_STRIDES = (8, 16, 32)
 CUES = ("hand_feature", "pose", "object")  # F_H, F_P, F_O
 # Cue names of older configs and checkpoints, read as today's: "image" was F_H (not the
 # image feature F_I that hand_type_input="image" means).
@@ -47,6 +48,10 @@ class FHTPConfig:
     # HTT keeps the backbone's BatchNorm statistics frozen; that needs pretrained
     # statistics, so presets trained from scratch turn it off.
     freeze_backbone_bn: bool = True
+    # The final map's stride: 32 (the backbone as built) or 16 or 8, where the stages past it
+    # keep their resolution and dilate their convolutions instead (DeepLab's atrous
+    # convolution), so each layer sees as far as before and the pooled map is finer.
+    backbone_output_stride: int = 32
     # How the final feature map becomes one vector. avg: global average pooling (HTT).
     # flatten: a 1x1 convolution to encoder_flatten_channels, then the map is flattened and
     # projected, keeping where things are in the frame: a backbone trained from scratch
@@ -154,6 +159,8 @@ class FHTPConfig:
         need(self.color_order in ("RGB", "BGR"), "color_order", "must be RGB or BGR")
         need(len(self.input_mean) == 3 and len(self.input_std) == 3, "input_mean", "mean and std need 3 values")
         need(all(s > 0 for s in self.input_std), "input_std", "must be positive")
+        need(self.backbone_output_stride in OUTPUT_STRIDES, "backbone_output_stride",
+             f"must be one of {', '.join(map(str, OUTPUT_STRIDES))}")
         need(self.encoder_pool in ENCODER_POOLS, "encoder_pool", f"must be one of {', '.join(ENCODER_POOLS)}")
         need(self.encoder_flatten_channels >= 1, "encoder_flatten_channels", "must be positive")
         need(self.encoder_attention_maps >= 0, "encoder_attention_maps", "must be 0 (off) or positive")

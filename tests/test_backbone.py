@@ -94,3 +94,30 @@ def test_attention_pooling_reads_the_stride_16_map():
 def test_a_negative_number_of_attention_maps_is_refused():
     with pytest.raises(ConfigError, match="encoder_attention_maps"):
         small_config(encoder_attention_maps=-1)
+
+
+def test_a_finer_output_stride_dilates_the_stages_past_it():
+    # ResNet-18 has no global pooling inside its stages, so the dilated network's map at every
+    # other cell is exactly the original's: the same weights see the same pixels.
+    base = dict(backbone="resnet18", input_width=128, input_height=128)
+    torch.manual_seed(0)
+    original = create_backbone(small_config(**base)).eval()
+    dilated = create_backbone(small_config(**base, backbone_output_stride=16)).eval()
+    dilated.load_state_dict(original.state_dict())
+    images = torch.randn(1, 3, 128, 128)
+    with torch.no_grad():
+        coarse, fine = original.forward_features(images), dilated.forward_features(images)
+    assert coarse.shape[-2:] == (4, 4) and fine.shape[-2:] == (8, 8)
+    torch.testing.assert_close(fine[..., ::2, ::2], coarse, atol=1e-5, rtol=1e-4)
+
+
+def test_the_flattened_map_follows_the_output_stride():
+    cfg = small_config(backbone_output_stride=16, encoder_flatten_channels=8)
+    encoder = FrameEncoder(cfg)
+    h, w = -(-cfg.input_height // 16), -(-cfg.input_width // 16)
+    assert encoder.proj.in_features == 8 * h * w
+
+
+def test_an_unsupported_output_stride_is_refused():
+    with pytest.raises(ConfigError, match="backbone_output_stride"):
+        small_config(backbone_output_stride=4)

@@ -33,7 +33,9 @@ RTOL, ATOL = 1e-3, 1e-4
 
 @pytest.fixture(scope="session")
 def one_hand(tmp_path_factory):
-    return export_model(random_model(export_config(num_hands=1)), tmp_path_factory.mktemp("export") / "one_hand")
+    # A dilated final stage (stride 16) in the one-hand bundle: the graphs carry dilated convolutions.
+    model = random_model(export_config(num_hands=1, backbone_output_stride=16))
+    return export_model(model, tmp_path_factory.mktemp("export") / "one_hand")
 
 
 @pytest.fixture(scope="session")

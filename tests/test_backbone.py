@@ -121,3 +121,8 @@ def test_the_flattened_map_follows_the_output_stride():
 def test_an_unsupported_output_stride_is_refused():
     with pytest.raises(ConfigError, match="backbone_output_stride"):
         small_config(backbone_output_stride=4)
+
+
+def test_a_backbone_that_downsamples_by_pooling_past_the_output_stride_is_refused():
+    with pytest.raises(ConfigError, match="backbone_output_stride=16: backbone densenet121 downsamples by pooling"):
+        create_backbone(small_config(backbone="densenet121", backbone_output_stride=16))

@@ -96,17 +96,17 @@ def dilate_past(model: nn.Module, output_stride: int, name: str) -> None:
     receptive field stays what it was. Weights are unchanged (a pretrained backbone keeps them).
     """
     probe = torch.zeros(1, 3, _PROBE_SIDE, _PROBE_SIDE)
-    input_stride: dict[nn.Module, int] = {}
-    pools: list[tuple[str, int]] = []
+    input_stride: dict[nn.Module, int] = {}  # each convolution's, in forward order
+    pools_past: list[str] = []  # pooling layers that would reduce past output_stride
 
-    def record(module, inputs, _output, module_name=None):
+    def record(name: str, module: nn.Module, inputs: tuple) -> None:
         s = _PROBE_SIDE // inputs[0].shape[-1]
         if isinstance(module, nn.Conv2d):
             input_stride.setdefault(module, s)
         elif s * _stride_of(module) > output_stride:
-            pools.append((module_name, s))
+            pools_past.append(name)
 
-    hooks = [m.register_forward_hook(lambda mod, i, o, n=n: record(mod, i, o, n))
+    hooks = [m.register_forward_pre_hook(lambda mod, inputs, name=n: record(name, mod, inputs))
              for n, m in model.named_modules() if isinstance(m, (nn.Conv2d, nn.MaxPool2d, nn.AvgPool2d))]
     was_training = model.training
     try:
@@ -116,9 +116,9 @@ def dilate_past(model: nn.Module, output_stride: int, name: str) -> None:
         for h in hooks:
             h.remove()
         model.train(was_training)
-    if pools:
+    if pools_past:
         raise ConfigError(f"config backbone_output_stride={output_stride}: backbone {name} downsamples by pooling "
-                          f"past stride {output_stride} ({pools[0][0]}); use 32")
+                          f"past stride {output_stride} ({pools_past[0]}); use 32")
     for conv, s in input_stride.items():
         own = conv.stride[0]
         if s >= output_stride and own > 1:

@@ -59,7 +59,7 @@ def test_the_ablation_trains_each_setting_and_writes_its_table(tmp_path_factory,
     from fhtp.train.ablation import main
 
     args = ["--root", str(small_fpha_tree(tmp_path_factory)), "--out", str(tmp_path), "--seeds", "0",
-            "--settings", "none,text", "--epochs", "2", "--workers", "0", "--threads", "1"]
+            "--settings", "none,text", "--epochs", "2", "--skin-tone-augment", "0.5", "--workers", "0", "--threads", "1"]
     for s in SMALL_SETS:
         args += ["--set", s]
     result = CliRunner().invoke(main, args)
@@ -70,6 +70,11 @@ def test_the_ablation_trains_each_setting_and_writes_its_table(tmp_path_factory,
     assert [row["setting"] for row in report["rows"]] == ["none", "text"]
     table = (tmp_path / "ablation.md").read_text(encoding="utf-8")
     assert "1 single-frame + 1 clip epochs, lr 0.002" in table.splitlines()[0]
+    assert "skin re-colouring on 0.5 of the training clips" in table.splitlines()[0]
+    # Every run trains with the re-colouring (the demo recipe's), as its own config records.
+    for key in ("none", "text"):
+        run_config = json.loads((tmp_path / "runs" / f"{key}-seed0" / "config.json").read_text(encoding="utf-8"))
+        assert run_config["train"]["skin_tone_prob"] == 0.5
     assert any(line.startswith("| FHTP: hand-type text embedding") for line in table.splitlines())
     # Each run keeps its full test report, and the table breaks action accuracy down per action.
     metrics = json.loads((tmp_path / "runs" / "text-seed0" / "eval-test" / "metrics.json").read_text(encoding="utf-8"))

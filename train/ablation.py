@@ -194,12 +194,15 @@ def per_action_markdown(per_action: dict[str, dict[str, dict]]) -> str:
 @click.option("--lr-step", "lr_step_epochs", type=click.IntRange(min=1),
               help="The step schedule's epochs between lr drops (default: the preset's; a cosine preset ignores it).")
 @click.option("--batch-size", type=click.IntRange(min=1), help="Default: the preset's.")
+@click.option("--skin-tone-augment", "skin_tone_prob", type=click.FloatRange(min=0, max=1), default=0.0,
+              show_default=True, help="Share of training clips whose skin is re-coloured (as fhtp-train's; the demo "
+                                      "recipe: 0.5).")
 @click.option("--workers", type=click.IntRange(min=0), default=1, show_default=True)
 @click.option("--cache-dir", type=click.Path(file_okay=False))
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="PyTorch CPU threads (on shared cores one is often faster than two).")
 def main(data_kind, root, out_dir, seeds, setting_keys, preset, overrides, epochs, frame_epochs, lr_step_epochs,
-         batch_size, workers, cache_dir, threads):
+         batch_size, skin_tone_prob, workers, cache_dir, threads):
     """Train and evaluate every (setting, seed); write ablation.md and ablation.json into --out."""
     import torch
 
@@ -228,9 +231,9 @@ def main(data_kind, root, out_dir, seeds, setting_keys, preset, overrides, epoch
 
     cfg = preset_config(preset).with_overrides(list(overrides))
     tc = train_preset(preset).with_epochs(epochs, frame_epochs, lr_step_epochs=lr_step_epochs, batch_size=batch_size,
-                                          workers=workers)
+                                          workers=workers, skin_tone_prob=skin_tone_prob)
     spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir)
-    prepared = prepare_data(spec, cfg, list(overrides), seed=0)
+    prepared = prepare_data(spec, cfg, list(overrides), seed=0, skin_tone_prob=tc.skin_tone_prob)
     test_set = open_split(spec, "test", prepared.cfg, prepared.taxonomy, training=False)
     log(f"ablation: {len(chosen)} settings x {len(seed_list)} seeds, each {tc.schedule_text()} "
         f"(batch {tc.batch_size}, {len(prepared.train_set)} training clips per epoch), "
@@ -240,7 +243,9 @@ def main(data_kind, root, out_dir, seeds, setting_keys, preset, overrides, epoch
                for seed in seed_list for k in chosen]
     rows = summarise(results)
     header = (f"Ablation (paper Table 3 shape) on `{root}` ({data_kind}), preset `{preset}`"
-              f"{' with ' + ' '.join(overrides) if overrides else ''}: {tc.schedule_text()} per run, seeds {', '.join(map(str, seed_list))}; "
+              f"{' with ' + ' '.join(overrides) if overrides else ''}: {tc.schedule_text()}"
+              f"{f', skin re-colouring on {tc.skin_tone_prob:g} of the training clips' if tc.skin_tone_prob else ''}"
+              f" per run, seeds {', '.join(map(str, seed_list))}; "
               f"test split (held-out subjects), mean ± std over seeds. Action accuracy is per video.")
     per_action = per_action_rows(results, out)
     (out / "ablation.md").write_text(table_markdown(rows, header) + "\n" + per_action_markdown(per_action),

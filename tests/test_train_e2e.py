@@ -63,6 +63,28 @@ def test_a_few_training_steps_on_a_generated_fpha_tree_lower_the_loss(tree, tmp_
     assert probe_loss() < 0.95 * before
 
 
+def test_the_loaders_worker_count_does_not_change_the_run(tree, tmp_path):
+    # Items draw their windows and augmentation from (seed, epoch, index) and the sampler's order
+    # from the main process: loading in the training process (the tiny preset's 0 workers, faster
+    # on 2 cores) trains the weights a worker process would.
+    from safetensors.torch import load_file
+
+    cfg = preset_config("tiny").with_overrides(SMALL_SETS)
+    prepared = prepare_data(DataSpec("synth", str(tree)), cfg, SMALL_SETS, with_val=False, skin_tone_prob=0.5)
+    weights = []
+    for workers in (0, 1):
+        torch.manual_seed(0)
+        model = FHTP(prepared.cfg)
+        tc = TrainConfig(epochs=2, frame_epochs=1, batch_size=2, frame_batch_size=8, lr=1e-3, workers=workers,
+                         seed=3, skin_tone_prob=0.5, heatmap_weight=0.1, ema_decay=0.9)
+        fit(model, prepared.train_set, None, tc, tmp_path / f"w{workers}", labels=prepared.train_set.labels,
+            taxonomy=prepared.taxonomy, progress=False, log=lambda line: None)
+        weights.append(load_file(tmp_path / f"w{workers}" / "last.safetensors"))
+    assert weights[0].keys() == weights[1].keys()
+    for key in weights[0]:
+        assert torch.equal(weights[0][key], weights[1][key]), key
+
+
 def test_the_clip_stage_can_keep_single_frame_batches_in_its_mix(tree, tmp_path):
     cfg = preset_config("tiny").with_overrides(SMALL_SETS)
     prepared = prepare_data(DataSpec("synth", str(tree)), cfg, SMALL_SETS, with_val=False)

@@ -197,7 +197,7 @@ def per_action_markdown(per_action: dict[str, dict[str, dict]]) -> str:
 @click.option("--skin-tone-augment", "skin_tone_prob", type=click.FloatRange(min=0, max=1), default=0.0,
               show_default=True, help="Share of training clips whose skin is re-coloured (as fhtp-train's; the demo "
                                       "recipe: 0.5).")
-@click.option("--workers", type=click.IntRange(min=0), default=1, show_default=True)
+@click.option("--workers", type=click.IntRange(min=0), help="Loader workers (default: the preset's).")
 @click.option("--cache-dir", type=click.Path(file_okay=False))
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="PyTorch CPU threads (on shared cores one is often faster than two).")

@@ -123,7 +123,9 @@ class TrainConfig:
 # many hands per step instead of 4 clips' worth), then clips; a larger learning rate (3e-5
 # barely moves a random-init network in the time it has) with a short warm-up and one
 # cosine decay over both stages, an EMA of the weights, the training-only heatmap head
-# (fhtp.train.heatmap), batch 4 clips, one loader worker. 14 epochs, the first 8 on single
+# (fhtp.train.heatmap), batch 4 clips, the loader in the training process (workers 0: on 2
+# cores a worker process beside the two training threads made the loop 1.2-1.5x slower,
+# fhtp.benchmarks.train_loop_throughput; the batches are the same). 14 epochs, the first 8 on single
 # frames: the pose is learned there (the clip stage at a high learning rate gives part of it
 # back), the action in the clip stage; with the allocator settings (fhtp.train.allocator) 14
 # epochs fit the budget that 10 filled before.
@@ -137,7 +139,7 @@ class TrainConfig:
 TRAIN_PRESETS: dict[str, dict] = {
     "paper-fpha": {"channels_last": True, "amp": True},
     "paper-h2o": {"channels_last": True, "amp": True},
-    "tiny": {"epochs": 14, "frame_epochs": 8, "batch_size": 4, "workers": 1, "lr": 2e-3, "schedule": "cosine",
+    "tiny": {"epochs": 14, "frame_epochs": 8, "batch_size": 4, "workers": 0, "lr": 2e-3, "schedule": "cosine",
              "warmup_epochs": 0.25, "ema_decay": 0.998, "heatmap_weight": 0.1, "val_every": 2},
 }
 

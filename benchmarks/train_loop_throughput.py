@@ -1,0 +1,161 @@
+"""Training throughput with the data loader: train frames/s of fhtp-train's own loop (a
+preset's model and training settings, its loader over a real tree, each training stage) per
+number of loader workers, on this machine.
+
+    python -m fhtp.benchmarks.train_loop_throughput --data synth --root runs/demo-data \\
+        --cache-dir runs/demo-data-cache --skin-tone-augment 0.5 --workers 0,1,2 --threads 2
+
+train_throughput times the step alone on random inputs; here every step waits for its batch
+as fit does, so the loader's decoding and augmentation count, and so does their competition
+with the training threads for the cores: on a 2-core machine a worker process is a third job
+beside two threads, and every one of the small model's ops ends in a barrier that waits for
+a descheduled thread. Each row is one (stage, workers) pair: a freshly initialised model (the
+preset's, with --set), the training step with the preset's EMA and training-only heads, and the
+loader fit builds for that stage (single frames: frame_batch_size items of one frame; clips:
+batch_size clips), the frame cache built first as fit builds it. A step's time runs from the
+end of the previous step to the end of this one: the wait for the batch and the step.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import click
+import numpy as np
+
+from fhtp.runtime.errors import FhtpCommand
+
+from .machine import usable_cores
+
+STAGES = ("frames", "clips")
+
+
+@dataclass(frozen=True)
+class LoopRow:
+    stage: str  # "frames" (the single-frame stage) or "clips"
+    workers: int
+    threads: int
+    batch: str  # items x frames per item
+    step_ms_median: float
+    step_ms_p95: float
+    train_frames_per_s: float  # frames of the measured steps / their total time
+
+
+def _int_list(text: str, option: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        values = []
+    if not values or min(values) < 0:
+        raise click.BadParameter(f"{text!r}: expected comma-separated integers >= 0", param_hint=option)
+    return values
+
+
+def measure_stage(prepared, train_cfg, stage: str, workers: int, threads: int, steps: int, warmup: int,
+                  seed: int = 0) -> LoopRow:
+    """Time `steps` steps of one stage (after `warmup` steps) with its loader on `workers` workers."""
+    import torch
+
+    from fhtp.train.data.dataset import clip_loader
+    from fhtp.train.experiment import build_model
+    from fhtp.train.loop import ModelEMA, TrainStep
+
+    model = build_model(prepared.cfg, prepared.taxonomy, seed=seed)
+    dataset = prepared.train_set.single_frames() if stage == "frames" else prepared.train_set
+    batch_size = train_cfg.frame_batch_size if stage == "frames" else train_cfg.batch_size
+    loader = clip_loader(dataset, batch_size=batch_size, workers=workers, shuffle=True,
+                         drop_last=len(dataset) > batch_size)
+    ema = ModelEMA(model, train_cfg.ema_decay) if train_cfg.ema_decay > 0 else None
+    step = TrainStep(model, train_cfg.replace(workers=workers), torch.device("cpu"), ema=ema)
+    model.train()
+    segment_length = 1 if stage == "frames" else None
+    times, frames, epoch = [], 0, 0
+    torch.manual_seed(seed)
+    while len(times) < warmup + steps:
+        dataset.set_epoch(epoch)  # a small tree runs out of batches: the next epoch's draws
+        epoch += 1
+        t = time.perf_counter()
+        for batch in loader:
+            step(batch, segment_length=segment_length)
+            now = time.perf_counter()
+            times.append(now - t)
+            t = now
+            if len(times) > warmup:
+                frames += int(batch["valid"].numel())
+            if len(times) == warmup + steps:
+                break
+    measured = np.asarray(times[warmup:])
+    K = 1 if stage == "frames" else prepared.cfg.clip_length
+    return LoopRow(stage, workers, threads, f"{batch_size}x{K}", round(1e3 * float(np.median(measured)), 1),
+                   round(1e3 * float(np.percentile(measured, 95)), 1), round(frames / float(measured.sum()), 1))
+
+
+def markdown(rows: list[LoopRow], header: str) -> str:
+    lines = [header, "", "| stage | loader workers | threads | batch | step median / p95 | train frames/s |",
+             "|---|---:|---:|---|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r.stage} | {r.workers} | {r.threads} | {r.batch} | {r.step_ms_median:.0f} / "
+                     f"{r.step_ms_p95:.0f} ms | {r.train_frames_per_s:.0f} |")
+    return "\n".join(lines)
+
+
+@click.command("train_loop_throughput", cls=FhtpCommand)
+@click.option("--data", "data_kind", type=click.Choice(["fpha", "h2o", "synth"]), default="synth", show_default=True)
+@click.option("--root", required=True, type=click.Path(exists=True, file_okay=False), help="The tree to load from.")
+@click.option("--cache-dir", type=click.Path(file_okay=False), help="The data layer's frame cache (as fhtp-train's).")
+@click.option("--preset", default="tiny", show_default=True, help="Model and training preset.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Model config override (repeatable).")
+@click.option("--stages", default=",".join(STAGES), show_default=True, help=f"Comma-separated, of {', '.join(STAGES)}.")
+@click.option("--workers", "workers_list", default="0,1", show_default=True,
+              help="Comma-separated loader worker counts, one row each.")
+@click.option("--threads", type=click.IntRange(min=1), default=None, help="torch threads (default: all cores).")
+@click.option("--skin-tone-augment", "skin_tone_prob", type=click.FloatRange(min=0, max=1), default=0.0,
+              show_default=True, help="As fhtp-train's (the demo recipe: 0.5).")
+@click.option("--steps", type=click.IntRange(min=1), default=40, show_default=True, help="Measured steps per row.")
+@click.option("--warmup", type=click.IntRange(min=0), default=6, show_default=True, help="Unmeasured steps first.")
+@click.option("--out", type=click.Path(dir_okay=False), help="Also write the rows as JSON here.")
+def main(data_kind, root, cache_dir, preset, overrides, stages, workers_list, threads, skin_tone_prob, steps, warmup,
+         out):
+    """Train frames/s of fhtp-train's loop with its loader, per stage and number of loader workers."""
+    import torch
+
+    from fhtp.models.config import preset_config
+    from fhtp.train.allocator import keep_freed_memory
+    from fhtp.train.experiment import DataSpec, prepare_data
+    from fhtp.train.optim import train_preset
+
+    wanted = [s.strip() for s in stages.split(",") if s.strip()]
+    bad = [s for s in wanted if s not in STAGES]
+    if bad or not wanted:
+        raise click.BadParameter(f"{stages!r}: expected some of {', '.join(STAGES)}", param_hint="--stages")
+    workers = _int_list(workers_list, "--workers")
+    threads = threads or usable_cores()
+    torch.set_num_threads(threads)
+    keep_freed_memory()  # as fit does
+    cfg = preset_config(preset).with_overrides(list(overrides))
+    train_cfg = train_preset(preset).replace(skin_tone_prob=skin_tone_prob)
+    spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir)
+    prepared = prepare_data(spec, cfg, list(overrides), seed=0, with_val=False, skin_tone_prob=skin_tone_prob)
+    built = prepared.train_set.warm_cache(processes=usable_cores())
+    if built:
+        click.echo(f"frame cache: decoded {built} sequences", err=True)
+    rows = []
+    for stage in wanted:
+        for w in workers:
+            row = measure_stage(prepared, train_cfg, stage, w, threads, steps, warmup)
+            click.echo(f"{stage}, {w} worker(s): {row.train_frames_per_s:.0f} train frames/s", err=True)
+            rows.append(row)
+    header = (f"fhtp-train's loop with its loader on `{root}` ({data_kind}), preset `{preset}`"
+              f"{' with ' + ' '.join(overrides) if overrides else ''}, skin re-colouring {skin_tone_prob:g}, "
+              f"{threads} thread(s); median and p95 of {steps} steps after {warmup}")
+    click.echo(markdown(rows, header))
+    if out:
+        Path(out).write_text(json.dumps({"header": header, "threads": threads, "rows": [asdict(r) for r in rows]},
+                                        indent=2) + "\n", encoding="utf-8")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

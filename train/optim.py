@@ -124,8 +124,9 @@ class TrainConfig:
 # barely moves a random-init network in the time it has) with a short warm-up and one
 # cosine decay over both stages, an EMA of the weights, the training-only heatmap head
 # (fhtp.train.heatmap), batch 4 clips, the loader in the training process (workers 0: on 2
-# cores a worker process beside the two training threads made the loop 1.2-1.5x slower,
-# fhtp.benchmarks.train_loop_throughput; the batches are the same). 14 epochs, the first 8 on single
+# cores a worker process beside the two training threads made the single-frame stage about 1.5x
+# slower in three of four measurements and tied on clips, fhtp.benchmarks.train_loop_throughput;
+# the batches are the same). 14 epochs, the first 8 on single
 # frames: the pose is learned there (the clip stage at a high learning rate gives part of it
 # back), the action in the clip stage; with the allocator settings (fhtp.train.allocator) 14
 # epochs fit the budget that 10 filled before.

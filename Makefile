@@ -80,8 +80,7 @@ demo-bundle: venv
 # the tiny preset with the schedule it was trained with (2 single-frame + 6 clip epochs, an earlier
 # version of the preset's), its test evaluation (runs/h2o-model/eval-test) and an export to
 # runs/h2o-bundle. One thread in the preset's NCHW layout: channels-last at one thread is MobileNetV3's
-# slowest float32 setting (133 vs 175 train frames/s, the README's train-throughput table); one
-# loader worker on the other core, as it was trained (the preset now loads in the training process). The old
+# slowest float32 setting (133 vs 175 train frames/s, the README's train-throughput table). The old
 # frame cache goes with the old tree, as in demo-model.
 H2O_DATA ?= runs/h2o-data
 H2O_RUN ?= runs/h2o-model
@@ -90,7 +89,7 @@ h2o-model: venv
 		--workers 2 --overwrite
 	rm -rf $(H2O_RUN) $(H2O_DATA)-cache
 	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(H2O_DATA) --cache-dir $(H2O_DATA)-cache \
-		--out $(H2O_RUN) --seed 0 --epochs 8 --frame-epochs 2 --threads 1 --workers 1 --no-progress
+		--out $(H2O_RUN) --seed 0 --epochs 8 --frame-epochs 2 --threads 1 --no-progress
 	$(VENV)/bin/fhtp-eval $(H2O_RUN) --data synth --root $(H2O_DATA) --cache-dir $(H2O_DATA)-cache --split test \
 		--threads 1 --out $(H2O_RUN)/eval-test
 	$(VENV)/bin/fhtp-export $(H2O_RUN)/best.safetensors --out runs/h2o-bundle --int8 --force

@@ -65,8 +65,8 @@ def test_a_few_training_steps_on_a_generated_fpha_tree_lower_the_loss(tree, tmp_
 
 def test_the_loaders_worker_count_does_not_change_the_run(tree, tmp_path):
     # Items draw their windows and augmentation from (seed, epoch, index) and the sampler's order
-    # from the main process: loading in the training process (the tiny preset's 0 workers, faster
-    # on 2 cores) trains the weights a worker process would.
+    # from the main process: loading in the training process (--workers 0) trains the weights a
+    # worker process would, so the worker count is a speed setting alone.
     from safetensors.torch import load_file
 
     cfg = preset_config("tiny").with_overrides(SMALL_SETS)

@@ -123,10 +123,10 @@ class TrainConfig:
 # many hands per step instead of 4 clips' worth), then clips; a larger learning rate (3e-5
 # barely moves a random-init network in the time it has) with a short warm-up and one
 # cosine decay over both stages, an EMA of the weights, the training-only heatmap head
-# (fhtp.train.heatmap), batch 4 clips, the loader in the training process (workers 0: on 2
-# cores a worker process beside the two training threads made the single-frame stage about 1.5x
-# slower in three of four measurements and tied on clips, fhtp.benchmarks.train_loop_throughput;
-# the batches are the same). 14 epochs, the first 8 on single
+# (fhtp.train.heatmap), batch 4 clips, one loader worker (0 workers trains the same weights; on
+# 2 cores it was 1.5x faster on single frames where the tree's frame cache sat in memory and
+# slower where its reads reached the disk, as the demo tree's 25 GB do beside 24 GB of memory:
+# fhtp.benchmarks.train_loop_throughput, README). 14 epochs, the first 8 on single
 # frames: the pose is learned there (the clip stage at a high learning rate gives part of it
 # back), the action in the clip stage; with the allocator settings (fhtp.train.allocator) 14
 # epochs fit the budget that 10 filled before.
@@ -140,7 +140,7 @@ class TrainConfig:
 TRAIN_PRESETS: dict[str, dict] = {
     "paper-fpha": {"channels_last": True, "amp": True},
     "paper-h2o": {"channels_last": True, "amp": True},
-    "tiny": {"epochs": 14, "frame_epochs": 8, "batch_size": 4, "workers": 0, "lr": 2e-3, "schedule": "cosine",
+    "tiny": {"epochs": 14, "frame_epochs": 8, "batch_size": 4, "workers": 1, "lr": 2e-3, "schedule": "cosine",
              "warmup_epochs": 0.25, "ema_decay": 0.998, "heatmap_weight": 0.1, "val_every": 2},
 }
 

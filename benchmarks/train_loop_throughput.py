@@ -11,8 +11,8 @@ with the training threads for the cores: on a 2-core machine a worker process is
 beside two threads, and every one of the small model's ops ends in a barrier that waits for
 a descheduled thread. Each row is one (stage, workers) pair: a freshly initialised model (the
 preset's, with --set), the training step with the preset's EMA and training-only heads, and the
-loader fit builds for that stage (single frames: frame_batch_size items of one frame; clips:
-batch_size clips), the frame cache built first as fit builds it. A step's time runs from the
+loader fit builds for that stage (fhtp.train.loop.training_loader), the frame cache built first
+as fit builds it. A step's time runs from the
 end of the previous step to the end of this one: the wait for the batch and the step.
 """
 from __future__ import annotations
@@ -59,23 +59,20 @@ def measure_stage(prepared, train_cfg, stage: str, workers: int, threads: int, s
     """Time `steps` steps of one stage (after `warmup` steps) with its loader on `workers` workers."""
     import torch
 
-    from fhtp.train.data.dataset import clip_loader
     from fhtp.train.experiment import build_model
-    from fhtp.train.loop import ModelEMA, TrainStep
+    from fhtp.train.loop import ModelEMA, TrainStep, training_loader
 
+    train_cfg = train_cfg.replace(workers=workers, seed=seed)
     model = build_model(prepared.cfg, prepared.taxonomy, seed=seed)
-    dataset = prepared.train_set.single_frames() if stage == "frames" else prepared.train_set
-    batch_size = train_cfg.frame_batch_size if stage == "frames" else train_cfg.batch_size
-    loader = clip_loader(dataset, batch_size=batch_size, workers=workers, shuffle=True,
-                         drop_last=len(dataset) > batch_size)
+    loader = training_loader(prepared.train_set, stage, train_cfg)
     ema = ModelEMA(model, train_cfg.ema_decay) if train_cfg.ema_decay > 0 else None
-    step = TrainStep(model, train_cfg.replace(workers=workers), torch.device("cpu"), ema=ema)
+    step = TrainStep(model, train_cfg, torch.device("cpu"), ema=ema)
     model.train()
     segment_length = 1 if stage == "frames" else None
     times, frames, epoch = [], 0, 0
-    torch.manual_seed(seed)
     while len(times) < warmup + steps:
-        dataset.set_epoch(epoch)  # a small tree runs out of batches: the next epoch's draws
+        loader.sampler.set_epoch(epoch)  # a small tree runs out of batches: the next epoch's draws
+        loader.dataset.set_epoch(epoch)
         epoch += 1
         t = time.perf_counter()
         for batch in loader:
@@ -89,7 +86,7 @@ def measure_stage(prepared, train_cfg, stage: str, workers: int, threads: int, s
                 break
     measured = np.asarray(times[warmup:])
     K = 1 if stage == "frames" else prepared.cfg.clip_length
-    return LoopRow(stage, workers, threads, f"{batch_size}x{K}", round(1e3 * float(np.median(measured)), 1),
+    return LoopRow(stage, workers, threads, f"{loader.batch_size}x{K}", round(1e3 * float(np.median(measured)), 1),
                    round(1e3 * float(np.percentile(measured, 95)), 1), round(frames / float(measured.sum()), 1))
 
 

@@ -242,13 +242,7 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
     model.to(device)
     if train_cfg.channels_last:
         model.encoder.to(memory_format=torch.channels_last)
-    sampler = DistributedSampler(train_set, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True,
-                                 seed=train_cfg.seed, drop_last=False)
-    # No persistent workers: a worker holds its own copy of the dataset, so set_epoch (the
-    # epoch's random windows and augmentation) only reaches workers started after it.
-    loader = clip_loader(train_set, batch_size=train_cfg.batch_size, sampler=sampler, workers=train_cfg.workers,
-                         collate_fn=collate_fn, drop_last=len(sampler) > train_cfg.batch_size,
-                         pin_memory=device.type == "cuda")
+    loader = training_loader(train_set, "clips", train_cfg, ctx, collate_fn)
     # Validation: None when the data has no validation split; only rank 0 validates.
     has_val = val_set is not None
     val_loader = None
@@ -264,12 +258,7 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
         if not hasattr(train_set, "single_frames"):
             name = "frame_epochs" if train_cfg.frame_epochs else "frame_mix_every"
             raise RunError(f"{name}={getattr(train_cfg, name)}: this training set has no single-frame view")
-        frame_set = train_set.single_frames()
-        frame_sampler = DistributedSampler(frame_set, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True,
-                                           seed=train_cfg.seed, drop_last=False)
-        frame_loader = clip_loader(frame_set, batch_size=train_cfg.frame_batch_size, sampler=frame_sampler,
-                                   workers=train_cfg.workers, collate_fn=collate_fn,
-                                   drop_last=len(frame_sampler) > train_cfg.frame_batch_size)
+        frame_loader = training_loader(train_set, "frames", train_cfg, ctx, collate_fn)
         stages[:train_cfg.frame_epochs] = [("frames", frame_loader)] * train_cfg.frame_epochs
 
     def steps_of(stage: str, stage_loader) -> int:
@@ -381,6 +370,24 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
         heatmap.detach()  # the model leaves fit without the training-only hook
     return FitResult(run_dir=run_dir, epochs=max(start_epoch, train_cfg.epochs), best=best, elapsed_s=elapsed,
                      history=history)
+
+
+def training_loader(train_set: Dataset, stage: str, train_cfg: TrainConfig, ctx: D.DistContext = D.DistContext(),
+                    collate_fn: Callable | None = None):
+    """The loader fit trains a stage with: "clips" (batch_size clips of train_set) or "frames"
+    (frame_batch_size items of its single-frame view), shuffled by a DistributedSampler of the
+    run's seed (call its set_epoch, and the dataset's, before each epoch)."""
+    from .data.dataset import clip_loader
+
+    dataset = train_set.single_frames() if stage == "frames" else train_set
+    batch_size = train_cfg.frame_batch_size if stage == "frames" else train_cfg.batch_size
+    sampler = DistributedSampler(dataset, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True,
+                                 seed=train_cfg.seed, drop_last=False)
+    # No persistent workers: a worker holds its own copy of the dataset, so set_epoch (the
+    # epoch's random windows and augmentation) only reaches workers started after it.
+    return clip_loader(dataset, batch_size=batch_size, sampler=sampler, workers=train_cfg.workers,
+                       collate_fn=collate_fn, drop_last=len(sampler) > batch_size,
+                       pin_memory=ctx.device.type == "cuda")
 
 
 def mix_in_frames(clip_batches, frame_loader, every: int):

@@ -5,7 +5,8 @@ of the machine's matmul limit each setting reaches.
 
 One step is what fhtp-train does per batch: the whole FHTP forward on B clips of K frames,
 the HTT loss, backward and an Adam update, on a random-init model with random inputs (the
-data loader is not measured: its work runs in separate worker processes). Settings:
+data loader is not measured; train_loop_throughput times fhtp-train's loop with it, whose
+worker processes compete with the training threads for the cores). Settings:
 
   fp32      NCHW weights, float32
   fp32-cl   channels_last backbone weights, float32

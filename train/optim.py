@@ -124,8 +124,8 @@ class TrainConfig:
 # barely moves a random-init network in the time it has) with a short warm-up and one
 # cosine decay over both stages, an EMA of the weights, the training-only heatmap head
 # (fhtp.train.heatmap), batch 4 clips, one loader worker (0 workers trains the same weights; on
-# 2 cores it was 1.5x faster on single frames where the tree's frame cache sat in memory and
-# slower where its reads reached the disk, as the demo tree's 25 GB do beside 24 GB of memory:
+# 2 cores it was 1.5x faster on single frames of a tree whose 10 GB frame cache fits in memory,
+# and slower in one measurement on the demo tree, whose 25 GB do not beside 24 GB:
 # fhtp.benchmarks.train_loop_throughput, README). 14 epochs, the first 8 on single
 # frames: the pose is learned there (the clip stage at a high learning rate gives part of it
 # back), the action in the clip stage; with the allocator settings (fhtp.train.allocator) 14

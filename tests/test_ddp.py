@@ -1,5 +1,6 @@
 """Two processes on the CPU (gloo) through torchrun and fhtp-train: the run trains (a
-single-frame epoch, then clip epochs) and both ranks hold bit-identical weights after every epoch."""
+single-frame epoch, then clip epochs) and both ranks hold bit-identical weights after every epoch;
+--batch-size and --frame-batch-size are per process."""
 from __future__ import annotations
 
 import json
@@ -20,7 +21,7 @@ def test_two_gloo_processes_train_and_agree_on_the_weights(tmp_path_factory, tmp
     out = tmp_path / "ddp"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
            "-m", "fhtp.train.cli", "--preset", "tiny", "--data", "synth", "--root", str(tree), "--out", str(out),
-           "--epochs", "4", "--frame-epochs", "1", "--batch-size", "2", "--workers", "0", "--lr", "1e-3", "--threads", "1", "--no-progress"]
+           "--epochs", "4", "--frame-epochs", "1", "--batch-size", "2", "--frame-batch-size", "16", "--workers", "0", "--lr", "1e-3", "--threads", "1", "--no-progress"]
     for s in SMALL_SETS:
         cmd += ["--set", s]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -36,6 +37,14 @@ def test_two_gloo_processes_train_and_agree_on_the_weights(tmp_path_factory, tmp
     # The training clips shared by 2 ranks (padded to an even count), 2 clips per step.
     clips = int(re.search(r"\((\d+) clips per epoch\)", proc.stderr).group(1))
     assert lines[1]["steps"] == math.ceil(clips / 2) // 2
+    # The single frames likewise, 16 per step per rank.
+    from fhtp.models.config import preset_config
+    from fhtp.train.experiment import DataSpec, prepare_data
+
+    prepared = prepare_data(DataSpec(data="synth", root=str(tree)), preset_config("tiny").with_overrides(SMALL_SETS),
+                            list(SMALL_SETS), with_val=False)
+    assert lines[0]["steps"] == math.ceil(len(prepared.train_set.single_frames()) / 2) // 16
+    assert json.loads((out / "config.json").read_text())["train"]["frame_batch_size"] == 16
     assert lines[-1]["train"]["total"] < lines[1]["train"]["total"]
 
     # The checkpoint rank 0 wrote is the weights both ranks agreed on.

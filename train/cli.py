@@ -53,6 +53,8 @@ def _option_name(param: str) -> str:
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint, bit-exactly.")
 @click.option("--epochs", type=click.IntRange(min=1), help="Epochs in total (with --resume: extends the run).")
 @click.option("--batch-size", type=click.IntRange(min=1), help="Clips per step per process.")
+@click.option("--frame-batch-size", type=click.IntRange(min=1),
+              help="Single frames per step per process in the single-frame stage (tiny: 64).")
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), help="Initial learning rate.")
 @click.option("--lr-step", "lr_step_epochs", type=click.IntRange(min=1), help="Multiply the lr by --lr-gamma every N epochs.")
 @click.option("--lr-gamma", type=click.FloatRange(min=0, max=1, min_open=True), help="The step schedule's factor (paper: 0.1).")
@@ -81,9 +83,9 @@ def _option_name(param: str) -> str:
               help="CPU threads per process for PyTorch (default: its own choice, every core; on cores shared "
                    "with other jobs --threads 1 is far faster, see the README).")
 @click.option("--no-progress", is_flag=True, help="No progress bar (one line per epoch still).")
-def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batch_size, lr, lr_step_epochs, lr_gamma,
-               grad_clip_norm, workers, cache_dir, text_cache_dir, hand_type_labels, device, amp, channels_last,
-               frame_epochs, frame_mix_every, heatmap_weight, skin_tone_prob, seed, threads, no_progress):
+def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batch_size, frame_batch_size, lr,
+               lr_step_epochs, lr_gamma, grad_clip_norm, workers, cache_dir, text_cache_dir, hand_type_labels, device,
+               amp, channels_last, frame_epochs, frame_mix_every, heatmap_weight, skin_tone_prob, seed, threads, no_progress):
     """Train an FHTP model; writes config.json, metrics.jsonl, best/last checkpoints into --out.
 
     Training settings are the preset's (paper: Adam, lr 3e-5 /10 every 15 epochs, 45 epochs,
@@ -99,9 +101,9 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
     from .loop import LAST, fit, read_run_config
     from .optim import TrainConfig, train_preset
 
-    cli_train = dict(epochs=epochs, batch_size=batch_size, lr=lr, lr_step_epochs=lr_step_epochs, lr_gamma=lr_gamma,
-                     grad_clip_norm=grad_clip_norm, workers=workers, seed=seed,
-                     amp=amp, channels_last=channels_last, frame_epochs=frame_epochs,
+    cli_train = dict(epochs=epochs, batch_size=batch_size, frame_batch_size=frame_batch_size, lr=lr,
+                     lr_step_epochs=lr_step_epochs, lr_gamma=lr_gamma, grad_clip_norm=grad_clip_norm, workers=workers,
+                     seed=seed, amp=amp, channels_last=channels_last, frame_epochs=frame_epochs,
                      frame_mix_every=frame_mix_every, heatmap_weight=heatmap_weight, skin_tone_prob=skin_tone_prob)
     _set_threads(threads)
     if resume:

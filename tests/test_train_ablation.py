@@ -52,33 +52,85 @@ def test_every_setting_changes_the_model_config():
         assert cue not in configs[key].global_cues and len(configs[key].global_cues) == 2
 
 
-def test_the_ablation_trains_each_setting_and_writes_its_table(tmp_path_factory, tmp_path):
-    from click.testing import CliRunner
+def _ablation_args(tmp_path_factory, out, *extra):
     from synth_tree import SMALL_SETS, small_fpha_tree
+
+    args = ["--root", str(small_fpha_tree(tmp_path_factory)), "--out", str(out), "--seeds", "0",
+            "--settings", "none,text", "--epochs", "2", "--skin-tone-augment", "0.5", "--workers", "0", "--threads", "1",
+            *extra]
+    for s in SMALL_SETS:
+        args += ["--set", s]
+    return args
+
+
+@pytest.fixture(scope="module")
+def ablation_out(tmp_path_factory):
+    """An ablation of HTT and FHTP, one seed each, trained one run after the other."""
+    from click.testing import CliRunner
 
     from fhtp.train.ablation import main
 
-    args = ["--root", str(small_fpha_tree(tmp_path_factory)), "--out", str(tmp_path), "--seeds", "0",
-            "--settings", "none,text", "--epochs", "2", "--skin-tone-augment", "0.5", "--workers", "0", "--threads", "1"]
-    for s in SMALL_SETS:
-        args += ["--set", s]
-    result = CliRunner().invoke(main, args)
+    out = tmp_path_factory.mktemp("ablation")
+    result = CliRunner().invoke(main, _ablation_args(tmp_path_factory, out))
     assert result.exit_code == 0, result.output
-    report = json.loads((tmp_path / "ablation.json").read_text(encoding="utf-8"))
+    return out
+
+
+def test_the_ablation_trains_each_setting_and_writes_its_table(ablation_out):
+    report = json.loads((ablation_out / "ablation.json").read_text(encoding="utf-8"))
     # --epochs alone keeps the tiny preset's share of single-frame epochs, as fhtp-train does.
     assert (report["train"]["epochs"], report["train"]["frame_epochs"]) == (2, 1)
     assert [row["setting"] for row in report["rows"]] == ["none", "text"]
-    table = (tmp_path / "ablation.md").read_text(encoding="utf-8")
+    table = (ablation_out / "ablation.md").read_text(encoding="utf-8")
     assert "1 single-frame + 1 clip epochs, lr 0.002" in table.splitlines()[0]
     assert "skin re-colouring on 0.5 of the training clips" in table.splitlines()[0]
     # Every run trains with the re-colouring (the demo recipe's), as its own config records.
     for key in ("none", "text"):
-        run_config = json.loads((tmp_path / "runs" / f"{key}-seed0" / "config.json").read_text(encoding="utf-8"))
+        run_config = json.loads((ablation_out / "runs" / f"{key}-seed0" / "config.json").read_text(encoding="utf-8"))
         assert run_config["train"]["skin_tone_prob"] == 0.5
     assert any(line.startswith("| FHTP: hand-type text embedding") for line in table.splitlines())
     # Each run keeps its full test report, and the table breaks action accuracy down per action.
-    metrics = json.loads((tmp_path / "runs" / "text-seed0" / "eval-test" / "metrics.json").read_text(encoding="utf-8"))
+    metrics = json.loads((ablation_out / "runs" / "text-seed0" / "eval-test" / "metrics.json").read_text(encoding="utf-8"))
     assert set(report["per_action"]) == set(metrics["per_action"])
     action, row = next(iter(metrics["per_action"].items()))
     assert report["per_action"][action]["text"]["values"] == [row["action_video_acc"]]
     assert "| action | none | text |" in table
+
+
+def test_runs_trained_at_once_in_their_own_processes_give_the_same_results(ablation_out, tmp_path_factory, tmp_path):
+    from click.testing import CliRunner
+
+    from fhtp.train.ablation import main
+
+    result = CliRunner().invoke(main, _ablation_args(tmp_path_factory, tmp_path, "--jobs", "2"))
+    assert result.exit_code == 0, result.output
+    for key in ("none", "text"):
+        alone, at_once = (json.loads((d / "runs" / f"{key}-seed0" / "result.json").read_text(encoding="utf-8"))
+                          for d in (ablation_out, tmp_path))
+        assert (at_once["best_epoch"], at_once["test"]) == (alone["best_epoch"], alone["test"])
+    assert (tmp_path / "ablation.md").read_text(encoding="utf-8") == (ablation_out / "ablation.md").read_text(
+        encoding="utf-8")
+    assert "2 runs at once" in (tmp_path / "ablation.log").read_text(encoding="utf-8")
+
+
+def test_a_run_whose_process_fails_is_named_after_the_others_finish(tmp_path, capfd):
+    from dataclasses import asdict
+
+    from fhtp.models.config import preset_config
+    from fhtp.train.ablation import RunsFailed, run_in_processes
+    from fhtp.train.experiment import DataSpec
+    from fhtp.train.optim import train_preset
+
+    empty = tmp_path / "no-tree"
+    empty.mkdir()
+    setup = {"model": preset_config("tiny").to_dict(), "train": train_preset("tiny").to_dict(),
+             "spec": asdict(DataSpec(data="synth", root=str(empty))), "overrides": [], "threads": 1,
+             "out": str(tmp_path / "out")}
+    with pytest.raises(RunsFailed) as raised:
+        run_in_processes([("none", 0), ("text", 1)], setup, jobs=2)
+    assert "2 run(s) failed: none seed 0 (exit code 1), text seed 1 (exit code 1)" in str(raised.value)
+    # Each process said why in one line, naming its run and the tree.
+    err = capfd.readouterr().err
+    lines = [line for line in err.splitlines() if line.startswith("fhtp-ablation: ")]
+    assert len(lines) == 2 and all(str(empty) in line for line in lines), lines
+    assert "Traceback" not in err

@@ -14,12 +14,18 @@ the ambiguous action pairs (fhtp-synth --actions ...); the table header records 
 
 Every run writes its own run directory, result.json and its full test report (eval-test/,
 as fhtp-eval --per-action writes it); an interrupted ablation started again with the same
---out skips the runs already finished. ablation.md adds each action's accuracy per setting:
+--out skips the runs already finished and resumes the unfinished ones from their last epoch.
+--jobs N trains N runs at once, each in its own process at --threads threads: on 2 cores
+`--jobs 2 --threads 1` trains twice the frames per hour of one run at 2 threads, whose second
+thread mostly waits at the barrier that ends each of the small model's ops (README, fhtp-train). ablation.md adds each action's accuracy per setting:
 pairs that only a hand type separates show there, not in the mean.
 """
 from __future__ import annotations
 
 import json
+import multiprocessing
+import multiprocessing.connection
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -27,7 +33,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from fhtp.runtime.errors import FhtpCommand
+from fhtp.runtime.errors import FhtpCommand, FhtpError, first_line
 
 
 @dataclass(frozen=True)
@@ -47,6 +53,7 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("text-no-object", "FHTP without the object cue F_O", {"hand_type_feature": "text", "global_cues": ["hand_feature", "pose"]}),
 )
 REPORT_DIR = "eval-test"  # each run's full test report, as fhtp-eval writes it
+RESULT = "result.json"  # a finished run's RunResult
 METRICS = ("action_video_acc", "hand_type_acc", "mepe_mm", "action_window_acc", "object_acc", "mepe_ra_mm")
 
 
@@ -71,10 +78,10 @@ def run_one(setting: Setting, seed: int, prepared, test_set, spec, base_override
     from fhtp.train.loop import BEST, fit
 
     run_dir = run_dir_of(out, setting.key, seed)
-    done = run_dir / "result.json"
-    if done.is_file():
-        log(f"{setting.key} seed {seed}: done before, reusing {done}")
-        return RunResult(**json.loads(done.read_text(encoding="utf-8")))
+    done = finished_run(out, setting.key, seed)
+    if done is not None:
+        log(f"{setting.key} seed {seed}: done, reusing {run_dir / RESULT}")
+        return done
     cfg = prepared.cfg.replace(**setting.overrides)
     model = build_model(cfg, prepared.taxonomy, seed=seed)
     tc = train_cfg.replace(seed=seed)
@@ -92,7 +99,7 @@ def run_one(setting: Setting, seed: int, prepared, test_set, spec, base_override
     write_report(report, run_dir / REPORT_DIR, best.labels, extra={"checkpoint": str(run_dir / BEST), "split": "test"})
     rr = RunResult(setting=setting.key, seed=seed, best_epoch=result.best.get("epoch"), train_s=round(train_s, 1),
                    test=report.summary())
-    done.write_text(json.dumps(asdict(rr), indent=2) + "\n", encoding="utf-8")
+    (run_dir / RESULT).write_text(json.dumps(asdict(rr), indent=2) + "\n", encoding="utf-8")
     log(f"{setting.key} seed {seed}: test action {_pct(rr.test['action_video_acc'])}, hand type "
         f"{_pct(rr.test['hand_type_acc'])}, MEPE {_mm(rr.test['mepe_mm'])} ({train_s / 60:.1f} min)")
     return rr
@@ -101,6 +108,12 @@ def run_one(setting: Setting, seed: int, prepared, test_set, spec, base_override
 def run_dir_of(out: Path, setting_key: str, seed: int) -> Path:
     """Where one (setting, seed) run keeps its checkpoints, result.json and test report."""
     return out / "runs" / f"{setting_key}-seed{seed}"
+
+
+def finished_run(out: Path, setting_key: str, seed: int) -> RunResult | None:
+    """The run's result when it has finished (trained and evaluated), else None."""
+    path = run_dir_of(out, setting_key, seed) / RESULT
+    return RunResult(**json.loads(path.read_text(encoding="utf-8"))) if path.is_file() else None
 
 
 def seed_stat(values: list[float]) -> dict:
@@ -179,6 +192,71 @@ def per_action_markdown(per_action: dict[str, dict[str, dict]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+class RunsFailed(FhtpError):
+    """Runs of a --jobs ablation whose process failed (each said why on stderr)."""
+
+
+def _log_line(out: Path, line: str) -> None:
+    """A progress line to stderr and to out/ablation.log (from any of the ablation's processes)."""
+    click.echo(line, err=True)
+    with open(out / "ablation.log", "a", encoding="utf-8") as f:
+        f.write(line + "\n")
+
+
+def _open_data(spec, cfg, overrides: list[str], train_cfg):
+    """The prepared training data and the test split every run is trained and evaluated on."""
+    from fhtp.train.experiment import open_split, prepare_data
+
+    prepared = prepare_data(spec, cfg, list(overrides), seed=0, skin_tone_prob=train_cfg.skin_tone_prob)
+    return prepared, open_split(spec, "test", prepared.cfg, prepared.taxonomy, training=False)
+
+
+def _run_in_process(setting_key: str, seed: int, setup: dict) -> None:
+    """One (setting, seed) run in a process of its own (a --jobs ablation): its result is the
+    run's result.json. A user-facing error is one line on stderr and the exit code."""
+    import torch
+
+    from fhtp.models.config import FHTPConfig
+    from fhtp.train.experiment import DataSpec
+    from fhtp.train.optim import TrainConfig
+
+    torch.set_num_threads(setup["threads"])
+    out = Path(setup["out"])
+    try:
+        cfg = FHTPConfig.from_dict(setup["model"], source="fhtp-ablation")
+        train_cfg = TrainConfig.from_dict(setup["train"], source="fhtp-ablation")
+        spec = DataSpec(**setup["spec"])
+        prepared, test_set = _open_data(spec, cfg, setup["overrides"], train_cfg)
+        run_one(next(s for s in SETTINGS if s.key == setting_key), seed, prepared, test_set, spec, setup["overrides"],
+                train_cfg, out, lambda line: _log_line(out, line))
+    except FhtpError as e:
+        click.echo(f"fhtp-ablation: {setting_key} seed {seed}: {first_line(e)}", err=True)
+        sys.exit(e.exit_code)
+
+
+def run_in_processes(todo: list[tuple[str, int]], setup: dict, jobs: int) -> None:
+    """Train the (setting, seed) runs of `todo`, `jobs` at a time, each in a fresh process
+    (spawned: no thread pool inherited); raises RunsFailed naming the runs whose process failed,
+    after the others have finished."""
+    context = multiprocessing.get_context("spawn")
+    pending, running, failed = list(todo), {}, {}
+    while pending or running:
+        while pending and len(running) < jobs:
+            key, seed = pending.pop(0)
+            proc = context.Process(target=_run_in_process, args=(key, seed, setup), name=f"{key}-seed{seed}")
+            proc.start()
+            running[proc.sentinel] = (proc, key, seed)
+        for sentinel in multiprocessing.connection.wait(list(running)):
+            proc, key, seed = running.pop(sentinel)
+            proc.join()
+            if proc.exitcode != 0:
+                failed[(key, seed)] = f"{key} seed {seed} (exit code {proc.exitcode})"
+    if failed:
+        named = [failed[run] for run in todo if run in failed]  # in the order of the runs, not of their ends
+        raise RunsFailed(f"{len(named)} run(s) failed: {', '.join(named)}; the finished runs are kept, and the "
+                         f"same command trains the failed ones again")
+
+
 @click.command("fhtp-ablation", cls=FhtpCommand)
 @click.option("--data", "data_kind", type=click.Choice(["fpha", "h2o", "synth"]), default="synth", show_default=True)
 @click.option("--root", required=True, type=click.Path(exists=True, file_okay=False), help="The benchmark (e.g. an fhtp-synth tree).")
@@ -200,15 +278,18 @@ def per_action_markdown(per_action: dict[str, dict[str, dict]]) -> str:
 @click.option("--workers", type=click.IntRange(min=0), help="Loader workers (default: the preset's).")
 @click.option("--cache-dir", type=click.Path(file_okay=False))
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
-              help="PyTorch CPU threads (on shared cores one is often faster than two).")
+              help="PyTorch CPU threads per run (on shared cores one is often faster than two).")
+@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Runs trained at once, each in its own process (2 cores: --jobs 2 --threads 1).")
 def main(data_kind, root, out_dir, seeds, setting_keys, preset, overrides, epochs, frame_epochs, lr_step_epochs,
-         batch_size, skin_tone_prob, workers, cache_dir, threads):
+         batch_size, skin_tone_prob, workers, cache_dir, threads, jobs):
     """Train and evaluate every (setting, seed); write ablation.md and ablation.json into --out."""
     import torch
 
     torch.set_num_threads(threads)
     from fhtp.models.config import preset_config
-    from fhtp.train.experiment import DataSpec, open_split, prepare_data
+    from fhtp.runtime.stats import usable_cores
+    from fhtp.train.experiment import DataSpec
     from fhtp.train.optim import train_preset
 
     try:
@@ -225,22 +306,30 @@ def main(data_kind, root, out_dir, seeds, setting_keys, preset, overrides, epoch
     out.mkdir(parents=True, exist_ok=True)
 
     def log(line: str) -> None:
-        click.echo(line, err=True)
-        with open(out / "ablation.log", "a", encoding="utf-8") as f:
-            f.write(line + "\n")
+        _log_line(out, line)
 
     cfg = preset_config(preset).with_overrides(list(overrides))
     tc = train_preset(preset).with_epochs(epochs, frame_epochs, lr_step_epochs=lr_step_epochs, batch_size=batch_size,
                                           workers=workers, skin_tone_prob=skin_tone_prob)
     spec = DataSpec(data=data_kind, root=root, cache_dir=cache_dir)
-    prepared = prepare_data(spec, cfg, list(overrides), seed=0, skin_tone_prob=tc.skin_tone_prob)
-    test_set = open_split(spec, "test", prepared.cfg, prepared.taxonomy, training=False)
+    prepared, test_set = _open_data(spec, cfg, list(overrides), tc)
     log(f"ablation: {len(chosen)} settings x {len(seed_list)} seeds, each {tc.schedule_text()} "
         f"(batch {tc.batch_size}, {len(prepared.train_set)} training clips per epoch), "
-        f"{len(test_set)} test windows")
+        f"{len(test_set)} test windows{f', {jobs} runs at once' if jobs > 1 else ''}")
     t0 = time.perf_counter()
-    results = [run_one(by_key[k], seed, prepared, test_set, spec, list(overrides), tc, out, log)
-               for seed in seed_list for k in chosen]
+    runs = [(k, seed) for seed in seed_list for k in chosen]
+    if jobs > 1:
+        todo = [(k, seed) for k, seed in runs if finished_run(out, k, seed) is None]
+        if todo:
+            # The frame cache is built here, on every core, before the runs start: each would
+            # otherwise decode the same missing sequences beside the other.
+            cores = usable_cores()
+            for dataset in (prepared.train_set, prepared.val_set, test_set):
+                if dataset is not None:
+                    dataset.warm_cache(processes=cores)
+            run_in_processes(todo, {"model": cfg.to_dict(), "train": tc.to_dict(), "spec": asdict(spec),
+                                    "overrides": list(overrides), "threads": threads, "out": str(out)}, jobs)
+    results = [run_one(by_key[k], seed, prepared, test_set, spec, list(overrides), tc, out, log) for k, seed in runs]
     rows = summarise(results)
     header = (f"Ablation (paper Table 3 shape) on `{root}` ({data_kind}), preset `{preset}`"
               f"{' with ' + ' '.join(overrides) if overrides else ''}: {tc.schedule_text()}"

@@ -17,8 +17,9 @@ as fhtp-eval --per-action writes it); an interrupted ablation started again with
 --out skips the runs already finished and resumes the unfinished ones from their last epoch.
 --jobs N trains N runs at once, each in its own process at --threads threads: on 2 cores
 `--jobs 2 --threads 1` trains twice the frames per hour of one run at 2 threads, whose second
-thread mostly waits at the barrier that ends each of the small model's ops (README, fhtp-train). ablation.md adds each action's accuracy per setting:
-pairs that only a hand type separates show there, not in the mean.
+thread mostly waits at the barrier that ends each of the small model's ops (README, fhtp-train).
+ablation.md adds each action's accuracy per setting: pairs that only a hand type separates show
+there, not in the mean.
 """
 from __future__ import annotations
 

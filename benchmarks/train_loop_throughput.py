@@ -114,23 +114,23 @@ def measure_stage(prepared, train_cfg, stage: str, workers: int, threads: int, s
 
 def _rank_main(rank: int, ranks: int, port: int, setup: dict, stage: str, workers: int, threads: int, steps: int,
                warmup: int, results) -> None:
-    """One training process of a --ranks row (started by torch.multiprocessing's spawn)."""
+    """One training process of a --ranks row (started by torch.multiprocessing's spawn), joining
+    the process group as a torchrun rank would: from the environment torchrun sets."""
     import torch
-    import torch.distributed as dist
 
     from fhtp.train import distributed as D
 
     torch.set_num_threads(threads)
-    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
-    dist.init_process_group("gloo", rank=rank, world_size=ranks)
+    os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(ranks), MASTER_ADDR="127.0.0.1",
+                      MASTER_PORT=str(port))
+    ctx = D.init_distributed("cpu")
     try:
         prepared, train_cfg = _prepare(**setup)
-        row = measure_stage(prepared, rank_batches(train_cfg, ranks), stage, workers, threads, steps, warmup,
-                            ctx=D.DistContext(rank=rank, world_size=ranks))
-        if rank == 0:
+        row = measure_stage(prepared, rank_batches(train_cfg, ranks), stage, workers, threads, steps, warmup, ctx=ctx)
+        if ctx.is_main:
             results.put(asdict(row))
     finally:
-        dist.destroy_process_group()
+        D.shutdown(ctx)
 
 
 def measure_ranks(setup: dict, stage: str, workers: int, threads: int, steps: int, warmup: int, ranks: int) -> LoopRow:

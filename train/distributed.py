@@ -73,9 +73,11 @@ def wrap_model(model: torch.nn.Module, ctx: DistContext) -> torch.nn.Module:
     from torch.nn.parallel import DistributedDataParallel
 
     ids = [ctx.device.index] if ctx.device.type == "cuda" else None
-    # Some parameters never receive a gradient (timm backbones keep head layers that
-    # forward_features skips, e.g. MobileNetV3's conv_head). Without this flag DDP waits for
-    # them and silently leaves the gradients un-averaged.
+    # fhtp.models.backbone replaces the timm head that forward_features skips (e.g. MobileNetV3's
+    # conv_head), and for the tiny preset DDP warns at a run's first step that it found no unused
+    # parameter. The flag stays as a net for a configuration that leaves a
+    # parameter without a gradient (without it DDP stops such a run with an error at its second
+    # step); its price is one more walk of the autograd graph per step (not measured).
     # Depthwise and 1x1 convolutions produce gradients whose strides differ from DDP's
     # buckets; that costs a copy, nothing else, so the per-step warning is silenced.
     warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")

@@ -77,7 +77,8 @@ def wrap_model(model: torch.nn.Module, ctx: DistContext) -> torch.nn.Module:
     # conv_head), and for the tiny preset DDP warns at a run's first step that it found no unused
     # parameter. The flag stays as a net for a configuration that leaves a
     # parameter without a gradient (without it DDP stops such a run with an error at its second
-    # step); its price is one more walk of the autograd graph per step (not measured).
+    # step); its price is one more walk of the autograd graph per step (README, Results, two
+    # processes: a short benchmark did not settle how much).
     # Depthwise and 1x1 convolutions produce gradients whose strides differ from DDP's
     # buckets; that costs a copy, nothing else, so the per-step warning is silenced.
     warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")

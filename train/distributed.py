@@ -73,16 +73,15 @@ def wrap_model(model: torch.nn.Module, ctx: DistContext) -> torch.nn.Module:
     from torch.nn.parallel import DistributedDataParallel
 
     ids = [ctx.device.index] if ctx.device.type == "cuda" else None
-    # fhtp.models.backbone replaces the timm head that forward_features skips (e.g. MobileNetV3's
-    # conv_head), and for the tiny preset DDP warns at a run's first step that it found no unused
-    # parameter. The flag stays as a net for a configuration that leaves a
-    # parameter without a gradient (without it DDP stops such a run with an error at its second
-    # step); its price is one more walk of the autograd graph per step (README, Results, two
-    # processes: a short benchmark did not settle how much).
+    # Without find_unused_parameters: every trainable parameter gets a gradient at every step of
+    # both stages, for each preset and ablation setting (tests/test_train_gradients.py), and
+    # fhtp.train.loop stops a run whose first step leaves one without (DDP would stop it at its
+    # second step with an error that names no parameter). The flag's price was one more walk of the
+    # autograd graph per step (README, Results, two processes).
     # Depthwise and 1x1 convolutions produce gradients whose strides differ from DDP's
     # buckets; that costs a copy, nothing else, so the per-step warning is silenced.
     warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")
-    return DistributedDataParallel(model, device_ids=ids, find_unused_parameters=True)
+    return DistributedDataParallel(model, device_ids=ids, find_unused_parameters=False)
 
 
 def unwrap_model(model: torch.nn.Module) -> torch.nn.Module:

@@ -416,12 +416,25 @@ def _train_epoch(ddp_model: torch.nn.Module, train_step: "TrainStep", batches, e
         if not math.isfinite(losses["total"]):
             raise FloatingPointError(f"training loss became {losses['total']} at epoch {epoch + 1}, step {steps + 1} "
                                      f"({', '.join(f'{k} {v:.3g}' for k, v in losses.items())}); lower --lr")
+        if steps == 0 and ddp_model is not train_step.model:
+            _check_every_parameter_has_gradient(train_step.model, segment_length)
         steps += 1
         for k, v in losses.items():  # LOSS_KEYS, and "heatmap" when the run has the head
             sums[k] = sums.get(k, 0.0) + v
         if hasattr(bar, "set_postfix_str"):
             bar.set_postfix_str(_loss_text({k: v / steps for k, v in sums.items()}), refresh=False)
     return {k: v / max(steps, 1) for k, v in sums.items()}, steps
+
+
+def _check_every_parameter_has_gradient(model: FHTP, segment_length: int | None) -> None:
+    """After an epoch's first step under DistributedDataParallel (which runs without
+    find_unused_parameters): a parameter outside the loss would stop the run at the next step."""
+    missing = [name for name, p in model.named_parameters() if p.requires_grad and p.grad is None]
+    if missing:
+        stage = "single-frame" if segment_length == 1 else "clip"
+        raise RunError(f"{len(missing)} parameters get no gradient in the {stage} stage ({', '.join(missing[:3])}"
+                       f"{', ...' if len(missing) > 3 else ''}): several processes need every parameter in the loss; "
+                       f"train this configuration in one process")
 
 
 def choose_best(best: dict, line: dict, *, has_val: bool) -> tuple[dict, bool]:

@@ -9,7 +9,7 @@ import torch
 from clip_fixture import RandomClips, collate, one_torch_thread  # noqa: F401 (autouse fixture)
 from support import small_config
 
-from fhtp.models.config import available_presets
+from fhtp.models.config import available_presets, preset_config
 from fhtp.models.network import FHTP
 from fhtp.train.ablation import SETTINGS
 from fhtp.train.loop import TrainStep
@@ -21,15 +21,10 @@ STAGES = {"frames": 1, "clips": None}  # TrainStep's segment_length for each sta
 def parameters_without_gradient(preset: str, stage: str, **overrides) -> list[str]:
     cfg = small_config(**overrides)
     if preset != "tiny":  # the preset's own backbone and head settings, at the test's small size
-        from fhtp.models.config import preset_config
-
         own = preset_config(preset)
         cfg = cfg.replace(backbone=own.backbone, freeze_backbone_bn=own.freeze_backbone_bn,
                           encoder_pool=own.encoder_pool, num_hands=own.num_hands)
-    if stage == "frames":
-        cfg_items = cfg.replace(clip_length=1, segment_length=1)
-    else:
-        cfg_items = cfg
+    cfg_items = cfg.replace(clip_length=1, segment_length=1) if stage == "frames" else cfg  # one-frame items
     torch.manual_seed(0)
     model = FHTP(cfg)
     batch = collate([RandomClips(cfg_items, training=True)[i] for i in range(2)])

@@ -51,6 +51,40 @@ def test_every_parameter_of_each_ablation_setting_gets_a_gradient(setting, stage
     assert parameters_without_gradient("tiny", stage, **overrides) == []
 
 
+def test_a_multi_process_run_stops_at_the_first_step_of_a_batch_kind_that_leaves_a_parameter_without_gradient():
+    from fhtp.train.loop import RunError, _train_epoch
+
+    cfg = small_config()
+    torch.manual_seed(0)
+    model = FHTP(cfg)
+    model.clips_only = torch.nn.Linear(2, 2)  # in the loss of clip batches alone
+    clips = collate([RandomClips(cfg, training=True)[i] for i in range(2)])
+    frames = collate([RandomClips(cfg.replace(clip_length=1, segment_length=1), training=True)[i] for i in range(2)])
+
+    class Wrapper(torch.nn.Module):  # stands in for DistributedDataParallel: another module than the model
+        def __init__(self):
+            super().__init__()
+            self.module = model
+
+        def forward(self, *args, segment_length=None):
+            out = self.module(*args, segment_length=segment_length)
+            if segment_length is None:
+                out["pose_raw"] = out["pose_raw"] + 0.0 * model.clips_only.weight.sum() + 0.0 * model.clips_only.bias.sum()
+            return out
+
+    def train_step(forward=None):
+        return TrainStep(model, train_preset("tiny").replace(lr=1e-3), torch.device("cpu"), forward=forward)
+
+    wrapper = Wrapper()
+    # A clip step gives it a gradient; the mixed epoch's first single-frame step does not.
+    with pytest.raises(RunError, match=r"^2 parameters get no gradient in the single-frame stage "
+                                       r"\(clips_only\.weight, clips_only\.bias\)"):
+        _train_epoch(wrapper, train_step(wrapper), [(clips, None), (clips, None), (frames, 1), (clips, None)], epoch=0)
+    # Clip batches alone train, and so does one process (the forward is the model itself) on both kinds.
+    assert _train_epoch(wrapper, train_step(wrapper), [(clips, None), (clips, None)], epoch=0)[1] == 2
+    assert _train_epoch(model, train_step(), [(clips, None), (frames, 1)], epoch=0)[1] == 2
+
+
 def test_a_multi_process_run_stops_at_its_first_step_when_a_parameter_gets_no_gradient():
     from fhtp.train.loop import RunError, _train_epoch
 

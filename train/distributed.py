@@ -75,9 +75,10 @@ def wrap_model(model: torch.nn.Module, ctx: DistContext) -> torch.nn.Module:
     ids = [ctx.device.index] if ctx.device.type == "cuda" else None
     # Without find_unused_parameters: every trainable parameter gets a gradient at every step of
     # both stages, for each preset and ablation setting (tests/test_train_gradients.py), and
-    # fhtp.train.loop stops a run whose first step leaves one without (DDP would stop it at its
-    # second step with an error that names no parameter). The flag's price was one more walk of the
-    # autograd graph per step (README, Results, two processes).
+    # fhtp.train.loop stops a run at the first step of a stage that leaves one without, naming it
+    # (DDP would stop it a step later, giving parameter indices unless TORCH_DISTRIBUTED_DEBUG is
+    # set). The flag's price was one more walk of the autograd graph per step (README, Results,
+    # two processes).
     # Depthwise and 1x1 convolutions produce gradients whose strides differ from DDP's
     # buckets; that costs a copy, nothing else, so the per-step warning is silenced.
     warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")

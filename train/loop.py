@@ -411,13 +411,15 @@ def _train_epoch(ddp_model: torch.nn.Module, train_step: "TrainStep", batches, e
     ddp_model.train()
     sums = {k: 0.0 for k in LOSS_KEYS}
     steps = 0
+    checked: set = set()  # the batch kinds (segment_length) whose gradients were checked under DDP
     for batch, segment_length in batches:
         losses = train_step(batch, segment_length=segment_length)
         if not math.isfinite(losses["total"]):
             raise FloatingPointError(f"training loss became {losses['total']} at epoch {epoch + 1}, step {steps + 1} "
                                      f"({', '.join(f'{k} {v:.3g}' for k, v in losses.items())}); lower --lr")
-        if steps == 0 and ddp_model is not train_step.model:
+        if ddp_model is not train_step.model and segment_length not in checked:  # a mixed epoch has both kinds
             _check_every_parameter_has_gradient(train_step.model, segment_length)
+            checked.add(segment_length)
         steps += 1
         for k, v in losses.items():  # LOSS_KEYS, and "heatmap" when the run has the head
             sums[k] = sums.get(k, 0.0) + v
@@ -427,8 +429,9 @@ def _train_epoch(ddp_model: torch.nn.Module, train_step: "TrainStep", batches, e
 
 
 def _check_every_parameter_has_gradient(model: FHTP, segment_length: int | None) -> None:
-    """After an epoch's first step under DistributedDataParallel (which runs without
-    find_unused_parameters): a parameter outside the loss would stop the run at the next step."""
+    """After an epoch's first step of each batch kind under DistributedDataParallel (which runs
+    without find_unused_parameters): a parameter outside the loss would stop the run at the next
+    step, with an error that gives parameter indices, not names."""
     missing = [name for name, p in model.named_parameters() if p.requires_grad and p.grad is None]
     if missing:
         stage = "single-frame" if segment_length == 1 else "clip"

@@ -1,6 +1,7 @@
 """Two processes on the CPU (gloo) through torchrun and fhtp-train: the run trains (a
-single-frame epoch, then clip epochs) and both ranks hold bit-identical weights after every epoch;
---batch-size and --frame-batch-size are per process."""
+single-frame epoch, then clip epochs) and both ranks hold bit-identical weights after every epoch,
+with per-process BatchNorm and with --sync-batchnorm; --batch-size and --frame-batch-size are per
+process."""
 from __future__ import annotations
 
 import json
@@ -10,13 +11,15 @@ import re
 import subprocess
 import sys
 
+import pytest
 from safetensors.torch import load_file
 from synth_tree import SMALL_SETS, small_fpha_tree
 
 from fhtp.train.distributed import weights_digest
 
 
-def test_two_gloo_processes_train_and_agree_on_the_weights(tmp_path_factory, tmp_path):
+@pytest.mark.parametrize("sync_batchnorm", [False, True], ids=["per-process-batchnorm", "sync-batchnorm"])
+def test_two_gloo_processes_train_and_agree_on_the_weights(tmp_path_factory, tmp_path, sync_batchnorm):
     tree = small_fpha_tree(tmp_path_factory)
     out = tmp_path / "ddp"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
@@ -24,9 +27,16 @@ def test_two_gloo_processes_train_and_agree_on_the_weights(tmp_path_factory, tmp
            "--epochs", "4", "--frame-epochs", "1", "--batch-size", "2", "--frame-batch-size", "16", "--workers", "0", "--lr", "1e-3", "--threads", "1", "--no-progress"]
     for s in SMALL_SETS:
         cmd += ["--set", s]
+    if sync_batchnorm:
+        cmd.append("--sync-batchnorm")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    synced = re.search(r"BatchNorm over all 2 processes' batches: (\d+) layers", proc.stdout + proc.stderr)
+    assert (synced is not None) == sync_batchnorm
+    if sync_batchnorm:  # the backbone's and the heatmap head's
+        assert int(synced.group(1)) > 10
+    assert json.loads((out / "config.json").read_text())["train"]["sync_batchnorm"] is sync_batchnorm
 
     lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [line["epoch"] for line in lines] == [1, 2, 3, 4]

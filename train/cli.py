@@ -68,6 +68,9 @@ def _option_name(param: str) -> str:
               help="Mixed precision: float16 on CUDA, bfloat16 on a CPU with AVX512-BF16/AMX (default: the preset's).")
 @click.option("--channels-last/--no-channels-last", default=None,
               help="The backbone in NHWC memory layout, oneDNN's fast convolutions (default: the preset's).")
+@click.option("--sync-batchnorm/--no-sync-batchnorm", default=None,
+              help="With several processes (torchrun), BatchNorm statistics over every process's batch, as one "
+                   "process computes them (default: off; it costs time, see the README); no effect on one process.")
 @click.option("--frame-epochs", type=click.IntRange(min=0),
               help="How many of the epochs are the single-frame stage that comes first (default: the preset's).")
 @click.option("--frame-mix-every", "frame_mix_every", type=click.IntRange(min=0),
@@ -85,7 +88,8 @@ def _option_name(param: str) -> str:
 @click.option("--no-progress", is_flag=True, help="No progress bar (one line per epoch still).")
 def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batch_size, frame_batch_size, lr,
                lr_step_epochs, lr_gamma, grad_clip_norm, workers, cache_dir, text_cache_dir, hand_type_labels, device,
-               amp, channels_last, frame_epochs, frame_mix_every, heatmap_weight, skin_tone_prob, seed, threads, no_progress):
+               amp, channels_last, sync_batchnorm, frame_epochs, frame_mix_every, heatmap_weight, skin_tone_prob, seed,
+               threads, no_progress):
     """Train an FHTP model; writes config.json, metrics.jsonl, best/last checkpoints into --out.
 
     Training settings are the preset's (paper: Adam, lr 3e-5 /10 every 15 epochs, 45 epochs,
@@ -103,7 +107,8 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
 
     cli_train = dict(epochs=epochs, batch_size=batch_size, frame_batch_size=frame_batch_size, lr=lr,
                      lr_step_epochs=lr_step_epochs, lr_gamma=lr_gamma, grad_clip_norm=grad_clip_norm, workers=workers,
-                     seed=seed, amp=amp, channels_last=channels_last, frame_epochs=frame_epochs,
+                     seed=seed, amp=amp, channels_last=channels_last, sync_batchnorm=sync_batchnorm,
+                     frame_epochs=frame_epochs,
                      frame_mix_every=frame_mix_every, heatmap_weight=heatmap_weight, skin_tone_prob=skin_tone_prob)
     _set_threads(threads)
     if resume:

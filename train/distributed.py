@@ -85,6 +85,18 @@ def wrap_model(model: torch.nn.Module, ctx: DistContext) -> torch.nn.Module:
     return DistributedDataParallel(model, device_ids=ids, find_unused_parameters=False)
 
 
+def sync_batchnorm(*modules: torch.nn.Module | None) -> int:
+    """Make every BatchNorm2d in modules (the model, a training-only head) normalise over all
+    ranks' batches (fhtp.train.synced_batchnorm), in place, before DDP wraps the model; returns
+    how many layers that is."""
+    from .synced_batchnorm import convert_to_synced_batchnorm, count_synced
+
+    present = [m for m in modules if m is not None]
+    for module in present:
+        convert_to_synced_batchnorm(module)
+    return sum(count_synced(m) for m in present)
+
+
 def unwrap_model(model: torch.nn.Module) -> torch.nn.Module:
     return getattr(model, "module", model)
 

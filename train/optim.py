@@ -56,6 +56,10 @@ class TrainConfig:
     amp: bool = False  # autocast: float16 + GradScaler on CUDA, bfloat16 on CPU (AMX-BF16 where present)
     channels_last: bool = False  # the backbone's weights and activations in NHWC (oneDNN's fast convolutions)
     val_every: int = 1  # validate every n-th epoch (and always after the last)
+    # Several processes: BatchNorm's batch statistics over every process's share of the batch
+    # (fhtp.train.synced_batchnorm), so N processes train as one; off by default, because on
+    # 2 cores it made the step slower than one process's (README); no effect on one process.
+    sync_batchnorm: bool = False
 
     def validate(self) -> "TrainConfig":
         def need(cond: bool, name: str, why: str) -> None:

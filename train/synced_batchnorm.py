@@ -1,0 +1,151 @@
+"""BatchNorm whose batch statistics span every process of a run, on any device.
+
+Under DistributedDataParallel each process normalises over its own share of the batch: with
+two processes, the tiny preset's single-frame steps see 32 frames and its clip steps 2 clips
+instead of 64 and 4, and both two-process demo runs lost 1.3-2.0 mm of MEPE against one
+process (README, Results). torch.nn.SyncBatchNorm fixes that on GPUs only: it refuses CPU
+tensors. SyncedBatchNorm2d does it with BatchNorm's own eval-mode kernels and two small
+all-reduces per layer and step, one in the forward and one in the backward (gloo on the CPU,
+NCCL on CUDA; only gloo is tested here):
+
+- forward: each process's per-channel count, sum and sum of squares, all-reduced (combined in
+  float64: the variance is E[x^2] - E[x]^2), then BatchNorm's fused eval-mode kernel with the
+  combined mean and variance;
+- backward: BatchNorm's gradient written out, its per-channel sums of dy and dy * (x - mean)
+  all-reduced, so that with DDP's averaging of the parameter gradients a step of N processes
+  equals one process's step over the whole batch.
+
+It costs time: the all-reduces, and a few more passes over the activations than BatchNorm's
+training kernels. On this project's 2-core machine, whose gloo all-reduce of a few hundred
+bytes takes 1.4-1.9 ms, the tiny preset's step of 2 processes x 32 frames took 1.7x
+as long as with per-process BatchNorm, longer than one process's step of 64 frames (README,
+Results); so fhtp-train uses it only with --sync-batchnorm.
+
+Only in training mode, and only while the process group has several ranks; otherwise the
+layer is the BatchNorm2d it replaced, so evaluation on one rank and the exported graphs are
+unchanged. The state-dict keys and tensors are the replaced layer's own (a checkpoint reads
+as before); the running statistics are updated from the combined statistics, with the
+unbiased variance, as BatchNorm2d does.
+"""
+from __future__ import annotations
+
+import torch
+import torch.distributed as dist
+from torch import nn
+
+
+class SyncedBatchNorm2d(nn.BatchNorm2d):
+    """A BatchNorm2d (or timm's BatchNormAct2d: its drop and act follow) over every rank's batch."""
+
+    def __init__(self, source: nn.BatchNorm2d, group=None):
+        super().__init__(source.num_features, source.eps, source.momentum, source.affine,
+                         source.track_running_stats)
+        # The source's own tensors, not copies: the optimizer holds these.
+        self.weight, self.bias = source.weight, source.bias
+        for name in ("running_mean", "running_var", "num_batches_tracked"):
+            setattr(self, name, getattr(source, name))
+        self.training = source.training
+        self.group = group
+        for name in ("drop", "act"):  # timm's BatchNormAct2d
+            if hasattr(source, name):
+                self.add_module(name, getattr(source, name))
+
+    def _synced(self) -> bool:
+        return self.training and dist.is_available() and dist.is_initialized() \
+            and dist.get_world_size(self.group) > 1
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self._normalise(x) if self._synced() else super().forward(x)
+        if hasattr(self, "drop"):
+            x = self.drop(x)
+        if hasattr(self, "act"):
+            x = self.act(x)
+        return x
+
+    def _normalise(self, x: torch.Tensor) -> torch.Tensor:
+        if x.ndim != 4:
+            raise ValueError(f"SyncedBatchNorm2d: expected a 4-D input, got {x.ndim}-D")
+        update = None
+        if self.track_running_stats:
+            self.num_batches_tracked.add_(1)
+            factor = 1.0 / float(self.num_batches_tracked) if self.momentum is None else self.momentum
+            update = (self.running_mean, self.running_var, factor)
+        return _SyncedBatchNorm.apply(x, self.weight, self.bias, self.eps, update, self.group)
+
+
+class _SyncedBatchNorm(torch.autograd.Function):
+    """Batch normalisation over every rank's batch, with the backward written out: per channel,
+    the local sums of x and x^2 (forward) and of dy and dy * (x - mean) (backward) are
+    all-reduced, one small all-reduce per pass."""
+
+    @staticmethod
+    def forward(ctx, x, weight, bias, eps, update, group):
+        channels = x.shape[1]
+        xf = x if x.dtype == torch.float32 else x.float()
+        count = x.numel() // channels
+        sums = torch.cat([xf.sum(dim=(0, 2, 3)), (xf * xf).sum(dim=(0, 2, 3))]).double()
+        sums = torch.cat([sums, sums.new_full((1,), float(count))])
+        dist.all_reduce(sums, group=group)
+        n = float(sums[-1])
+        if n < 2:
+            raise ValueError(f"SyncedBatchNorm2d: {int(n)} value(s) per channel over all ranks; need at least 2")
+        mean = sums[:channels] / n
+        # E[x^2] - E[x]^2 from float32 sums: exact enough while |mean| is not far above the
+        # standard deviation, as after a convolution.
+        var = (sums[channels:2 * channels] / n - mean * mean).clamp_min(0)
+        if update is not None:
+            running_mean, running_var, factor = update
+            running_mean.mul_(1 - factor).add_(mean.to(running_mean.dtype), alpha=factor)
+            running_var.mul_(1 - factor).add_((var * (n / (n - 1))).to(running_var.dtype), alpha=factor)
+        mean = mean.float()
+        w = torch.ones_like(mean) if weight is None else weight.detach().float()
+        b = torch.zeros_like(mean) if bias is None else bias.detach().float()
+        # The eval-mode kernel with the combined statistics: one fused pass (in float32: a bf16
+        # or fp16 input comes from autocast, which runs BatchNorm in float32 too).
+        y = torch.batch_norm(xf, w, b, mean, var.float(), False, 0.0, eps, False).to(x.dtype)
+        ctx.save_for_backward(x, w, mean, var.float())
+        ctx.n, ctx.eps, ctx.group, ctx.affine = n, eps, group, weight is not None
+        return y
+
+    @staticmethod
+    def backward(ctx, dy):
+        x, w, mean, var = ctx.saved_tensors
+        channels = x.shape[1]
+        shape = (1, channels, 1, 1)
+        # The eval-mode kernel, given the combined statistics as its running ones, gives in one
+        # pass dy * w * invstd and this rank's sums of dy * (x - mean) * invstd and of dy.
+        xf = x if x.dtype == torch.float32 else x.float()
+        dx, grad_weight, grad_bias = torch.ops.aten.native_batch_norm_backward(
+            dy if dy.dtype == torch.float32 else dy.float(), xf, w, mean, var, None, None, False, ctx.eps,
+            [True, True, True])
+        invstd = torch.rsqrt(var + ctx.eps)
+        both = torch.cat([grad_bias.float(), grad_weight.float()]).double()
+        dist.all_reduce(both, group=ctx.group)
+        mean_dy = (both[:channels] / ctx.n).float()
+        mean_dy_xhat = (both[channels:] / ctx.n).float()
+        # dx = w * invstd * (dy - mean(dy) - (x - mean) * invstd * mean(dy * xhat)): the kernel
+        # gave the first term; the statistics' terms are x * b + c per channel.
+        a = w * invstd
+        b = -a * invstd * mean_dy_xhat
+        c = -a * mean_dy - b * mean
+        dx.addcmul_(xf, b.view(shape)).add_(c.view(shape))
+        if not ctx.affine:  # this rank's own weight and bias gradients: DDP averages them
+            grad_weight = grad_bias = None
+        return dx.to(dy.dtype), grad_weight, grad_bias, None, None, None
+
+
+def convert_to_synced_batchnorm(module: nn.Module, group=None) -> nn.Module:
+    """Replace every BatchNorm2d inside module (timm's BatchNormAct2d included) by a
+    SyncedBatchNorm2d sharing its tensors; returns module (or its replacement if it is one)."""
+    if isinstance(module, nn.BatchNorm2d) and not isinstance(module, SyncedBatchNorm2d):
+        return SyncedBatchNorm2d(module, group)
+    for name, child in module.named_children():
+        replaced = convert_to_synced_batchnorm(child, group)
+        if replaced is not child:
+            setattr(module, name, replaced)
+    return module
+
+
+def count_synced(module: nn.Module) -> int:
+    return sum(isinstance(m, SyncedBatchNorm2d) for m in module.modules())
+

@@ -5,6 +5,7 @@ number of loader workers and of training processes, on this machine.
     python -m fhtp.benchmarks.train_loop_throughput --data synth --root runs/demo-data \\
         --cache-dir runs/demo-data-cache --skin-tone-augment 0.5 --workers 0,1,2 --threads 2
     python -m fhtp.benchmarks.train_loop_throughput ... --workers 0 --ranks 1,2 --threads 1
+    python -m fhtp.benchmarks.train_loop_throughput ... --ranks 2 --batchnorm per-process,synced
 
 train_throughput times the step alone on random inputs; here every step waits for its batch
 as fit does, so the loader's decoding and augmentation count, and so does their competition
@@ -21,7 +22,9 @@ processes (gloo), each with --threads threads, the model in DistributedDataParal
 DistributedSampler's share of the data, and the preset's batches divided among them (a rank
 takes batch / N items, as fhtp-train's --batch-size and --frame-batch-size would be set to keep
 the recipe's batch), so a row's frames/s is the whole step's: every rank's frames over rank 0's
-time (the gradients' all-reduce keeps the ranks in step).
+time (the gradients' all-reduce keeps the ranks in step). --batchnorm synced measures those rows
+with fhtp-train's --sync-batchnorm (BatchNorm statistics over every rank's batch); per-process,
+the default, without it.
 """
 from __future__ import annotations
 
@@ -41,6 +44,7 @@ from fhtp.runtime.errors import FhtpCommand
 from .machine import usable_cores
 
 STAGES = ("frames", "clips")
+BATCHNORMS = ("per-process", "synced")
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,7 @@ class LoopRow:
     step_ms_p95: float
     train_frames_per_s: float  # frames of the measured steps (every process's) / their total time
     ranks: int = 1  # training processes (DistributedDataParallel over gloo when > 1)
+    batchnorm: str = "per-process"  # "synced": fhtp-train --sync-batchnorm (ranks > 1 only)
 
 
 def _int_list(text: str, option: str) -> list[int]:
@@ -74,7 +79,8 @@ def rank_batches(train_cfg, ranks: int):
 def measure_stage(prepared, train_cfg, stage: str, workers: int, threads: int, steps: int, warmup: int,
                   seed: int = 0, ctx=None) -> LoopRow:
     """Time `steps` steps of one stage (after `warmup` steps) with its loader on `workers` workers,
-    as rank ctx.rank of ctx.world_size training processes (train_cfg: that rank's batches)."""
+    as rank ctx.rank of ctx.world_size training processes (train_cfg: that rank's batches, and
+    whether BatchNorm is synchronised over the ranks)."""
     import torch
 
     from fhtp.train import distributed as D
@@ -86,7 +92,12 @@ def measure_stage(prepared, train_cfg, stage: str, workers: int, threads: int, s
     model = build_model(prepared.cfg, prepared.taxonomy, seed=seed)
     loader = training_loader(prepared.train_set, stage, train_cfg, ctx)
     ema = ModelEMA(model, train_cfg.ema_decay) if train_cfg.ema_decay > 0 else None
+    synced = ctx.enabled and train_cfg.sync_batchnorm
+    if synced:  # as fit does: after the EMA's copy, before DDP wraps the model
+        D.sync_batchnorm(model)
     step = TrainStep(model, train_cfg, torch.device("cpu"), ema=ema, forward=D.wrap_model(model, ctx))
+    if synced:
+        D.sync_batchnorm(step.heatmap)  # built by the step; outside DDP
     model.train()
     segment_length = 1 if stage == "frames" else None
     times, frames, epoch = [], 0, 0
@@ -109,11 +120,12 @@ def measure_stage(prepared, train_cfg, stage: str, workers: int, threads: int, s
     K = 1 if stage == "frames" else prepared.cfg.clip_length
     return LoopRow(stage, workers, threads, f"{loader.batch_size}x{K}", round(1e3 * float(np.median(measured)), 1),
                    round(1e3 * float(np.percentile(measured, 95)), 1),
-                   round(ctx.world_size * frames / float(measured.sum()), 1), ctx.world_size)
+                   round(ctx.world_size * frames / float(measured.sum()), 1), ctx.world_size,
+                   BATCHNORMS[int(synced)])
 
 
 def _rank_main(rank: int, ranks: int, port: int, setup: dict, stage: str, workers: int, threads: int, steps: int,
-               warmup: int, results) -> None:
+               warmup: int, batchnorm: str, results) -> None:
     """One training process of a --ranks row (started by torch.multiprocessing's spawn), joining
     the process group as a torchrun rank would: from the environment torchrun sets."""
     import torch
@@ -126,14 +138,16 @@ def _rank_main(rank: int, ranks: int, port: int, setup: dict, stage: str, worker
     ctx = D.init_distributed("cpu")
     try:
         prepared, train_cfg = _prepare(**setup)
-        row = measure_stage(prepared, rank_batches(train_cfg, ranks), stage, workers, threads, steps, warmup, ctx=ctx)
+        rank_cfg = rank_batches(train_cfg, ranks).replace(sync_batchnorm=batchnorm == "synced")
+        row = measure_stage(prepared, rank_cfg, stage, workers, threads, steps, warmup, ctx=ctx)
         if ctx.is_main:
             results.put(asdict(row))
     finally:
         D.shutdown(ctx)
 
 
-def measure_ranks(setup: dict, stage: str, workers: int, threads: int, steps: int, warmup: int, ranks: int) -> LoopRow:
+def measure_ranks(setup: dict, stage: str, workers: int, threads: int, steps: int, warmup: int, ranks: int,
+                  batchnorm: str = "per-process") -> LoopRow:
     """measure_stage over `ranks` training processes, each opening the data as `setup` says."""
     import torch.multiprocessing as mp
 
@@ -141,8 +155,8 @@ def measure_ranks(setup: dict, stage: str, workers: int, threads: int, steps: in
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     results = mp.get_context("spawn").SimpleQueue()
-    mp.start_processes(_rank_main, args=(ranks, port, setup, stage, workers, threads, steps, warmup, results),
-                       nprocs=ranks, start_method="spawn")
+    mp.start_processes(_rank_main, args=(ranks, port, setup, stage, workers, threads, steps, warmup, batchnorm,
+                                         results), nprocs=ranks, start_method="spawn")
     return LoopRow(**results.get())
 
 
@@ -163,11 +177,12 @@ def _prepare(data_kind: str, root: str, cache_dir: str | None, preset: str, over
 
 
 def markdown(rows: list[LoopRow], header: str) -> str:
-    lines = [header, "", "| stage | loader workers | training processes | threads each | batch each | step median / p95 "
-             "| train frames/s |", "|---|---:|---:|---:|---|---:|---:|"]
+    lines = [header, "", "| stage | loader workers | training processes | BatchNorm | threads each | batch each "
+             "| step median / p95 | train frames/s |", "|---|---:|---:|---|---:|---|---:|---:|"]
     for r in rows:
-        lines.append(f"| {r.stage} | {r.workers} | {r.ranks} | {r.threads} | {r.batch} | {r.step_ms_median:.0f} / "
-                     f"{r.step_ms_p95:.0f} ms | {r.train_frames_per_s:.0f} |")
+        batchnorm = r.batchnorm if r.ranks > 1 else "—"
+        lines.append(f"| {r.stage} | {r.workers} | {r.ranks} | {batchnorm} | {r.threads} | {r.batch} | "
+                     f"{r.step_ms_median:.0f} / {r.step_ms_p95:.0f} ms | {r.train_frames_per_s:.0f} |")
     return "\n".join(lines)
 
 
@@ -183,6 +198,9 @@ def markdown(rows: list[LoopRow], header: str) -> str:
 @click.option("--ranks", "ranks_list", default="1", show_default=True,
               help="Comma-separated counts of training processes (DistributedDataParallel over gloo, the preset's "
                    "batches divided among them), one row each.")
+@click.option("--batchnorm", "batchnorm_list", default="per-process", show_default=True,
+              help=f"Comma-separated, of {', '.join(BATCHNORMS)}: each row of several processes once per value "
+                   "(synced = fhtp-train --sync-batchnorm).")
 @click.option("--threads", type=click.IntRange(min=1), default=None,
               help="torch threads per training process (default: all cores).")
 @click.option("--skin-tone-augment", "skin_tone_prob", type=click.FloatRange(min=0, max=1), default=0.0,
@@ -190,8 +208,8 @@ def markdown(rows: list[LoopRow], header: str) -> str:
 @click.option("--steps", type=click.IntRange(min=1), default=40, show_default=True, help="Measured steps per row.")
 @click.option("--warmup", type=click.IntRange(min=0), default=6, show_default=True, help="Unmeasured steps first.")
 @click.option("--out", type=click.Path(dir_okay=False), help="Also write the rows as JSON here.")
-def main(data_kind, root, cache_dir, preset, overrides, stages, workers_list, ranks_list, threads, skin_tone_prob,
-         steps, warmup, out):
+def main(data_kind, root, cache_dir, preset, overrides, stages, workers_list, ranks_list, batchnorm_list, threads,
+         skin_tone_prob, steps, warmup, out):
     """Train frames/s of fhtp-train's loop with its loader, per stage, number of loader workers and of
     training processes."""
     import torch
@@ -204,6 +222,10 @@ def main(data_kind, root, cache_dir, preset, overrides, stages, workers_list, ra
     ranks = _int_list(ranks_list, "--ranks")
     if min(ranks) < 1:
         raise click.BadParameter(f"{ranks_list!r}: a row needs at least one training process", param_hint="--ranks")
+    batchnorms = [b.strip() for b in batchnorm_list.split(",") if b.strip()]
+    if not batchnorms or any(b not in BATCHNORMS for b in batchnorms):
+        raise click.BadParameter(f"{batchnorm_list!r}: expected some of {', '.join(BATCHNORMS)}",
+                                 param_hint="--batchnorm")
     threads = threads or usable_cores()
     torch.set_num_threads(threads)
     setup = dict(data_kind=data_kind, root=root, cache_dir=cache_dir, preset=preset, overrides=list(overrides),
@@ -216,13 +238,15 @@ def main(data_kind, root, cache_dir, preset, overrides, stages, workers_list, ra
     for stage in wanted:
         for n in ranks:
             for w in workers:
-                if n == 1:
-                    row = measure_stage(prepared, train_cfg, stage, w, threads, steps, warmup)
-                else:
-                    row = measure_ranks(setup, stage, w, threads, steps, warmup, n)
-                click.echo(f"{stage}, {n} process(es), {w} worker(s) each: {row.train_frames_per_s:.0f} train frames/s",
-                           err=True)
-                rows.append(row)
+                for batchnorm in batchnorms if n > 1 else batchnorms[:1]:
+                    if n == 1:
+                        row = measure_stage(prepared, train_cfg, stage, w, threads, steps, warmup)
+                    else:
+                        row = measure_ranks(setup, stage, w, threads, steps, warmup, n, batchnorm)
+                    bn = f", {batchnorm} BatchNorm" if n > 1 else ""
+                    click.echo(f"{stage}, {n} process(es){bn}, {w} worker(s) each: "
+                               f"{row.train_frames_per_s:.0f} train frames/s", err=True)
+                    rows.append(row)
     header = (f"fhtp-train's loop with its loader on `{root}` ({data_kind}), preset `{preset}`"
               f"{' with ' + ' '.join(overrides) if overrides else ''}, skin re-colouring {skin_tone_prob:g}, "
               f"{threads} thread(s) per training process; median and p95 of {steps} steps after {warmup}")

@@ -1,15 +1,20 @@
 """SyncedBatchNorm2d: two gloo processes, each with half a batch, normalise as one process does
 over the whole batch (outputs, input and parameter gradients, running statistics), one DDP step
-of two processes equals one process's step over the whole batch, and outside a process group
-the layer is the BatchNorm2d it replaced."""
+of two processes equals one process's step over the whole batch (through the process group's
+all-reduce and through shared memory), the shared-memory sum adds every rank's vectors call after
+call, and outside a process group the layer is the BatchNorm2d it replaced."""
 from __future__ import annotations
+
+from pathlib import Path
 
 import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
+import pytest
 from timm.layers import BatchNormAct2d
 from torch import nn
 
+from fhtp.train.shared_memory_reduce import CAPACITY, SharedMemorySum
 from fhtp.train.synced_batchnorm import convert_to_synced_batchnorm, count_synced
 
 BATCH = 6
@@ -56,11 +61,13 @@ def _bf16_step(net: nn.Module, x: torch.Tensor, target: torch.Tensor) -> torch.T
     return x.grad
 
 
-def _worker(rank: int, world: int, init: str, results) -> None:
+def _worker(rank: int, world: int, init: str, how: str, results) -> None:
     dist.init_process_group("gloo", init_method=init, rank=rank, world_size=world)
     try:
         torch.set_num_threads(1)
-        net = convert_to_synced_batchnorm(_net())
+        reducer = SharedMemorySum.create() if how == "shared-memory" else None
+        assert (reducer is None) == (how == "process-group")
+        net = convert_to_synced_batchnorm(_net(), reducer)
         ddp = nn.parallel.DistributedDataParallel(net)
         x, target = _batch()
         share = slice(rank * BATCH // world, (rank + 1) * BATCH // world)
@@ -80,11 +87,12 @@ def _worker(rank: int, world: int, init: str, results) -> None:
         dist.destroy_process_group()
 
 
-def test_two_processes_normalise_and_step_as_one_process_over_the_whole_batch(tmp_path):
+@pytest.mark.parametrize("how", ["process-group", "shared-memory"])
+def test_two_processes_normalise_and_step_as_one_process_over_the_whole_batch(tmp_path, how):
     world = 2
     manager = mp.get_context("spawn").Manager()
     results = manager.dict()
-    mp.start_processes(_worker, args=(world, f"file://{tmp_path / 'rendezvous'}", results), nprocs=world,
+    mp.start_processes(_worker, args=(world, f"file://{tmp_path / 'rendezvous'}", how, results), nprocs=world,
                        start_method="spawn", join=True)
     want = _reference()
     got = {rank: results[rank] for rank in range(world)}
@@ -121,3 +129,30 @@ def test_the_replacement_shares_the_tensors_the_optimizer_holds():
     assert [id(p) for p in net.parameters()] == [id(p) for p in params]
     assert net[1].running_mean is running
     assert convert_to_synced_batchnorm(net) is net and count_synced(net) == 2  # a second call changes nothing
+
+
+def _sum_worker(rank: int, world: int, init: str, results) -> None:
+    dist.init_process_group("gloo", init_method=init, rank=rank, world_size=world)
+    try:
+        reducer = SharedMemorySum.create()
+        sums = []
+        for call in range(300):  # many calls: the two sets of slots alternate and are reused
+            n = CAPACITY + 5 if call == 7 else 1 + (call * 37) % 700  # one beyond the capacity: gloo's
+            g = torch.Generator().manual_seed(1000 * call + rank)
+            sums.append(reducer(torch.randn(n, generator=g, dtype=torch.float64)).clone())
+        results[rank] = sums
+    finally:
+        dist.destroy_process_group()
+
+
+def test_the_shared_memory_sum_adds_every_ranks_vector_at_every_call(tmp_path):
+    world = 2
+    results = mp.get_context("spawn").Manager().dict()
+    mp.start_processes(_sum_worker, args=(world, f"file://{tmp_path / 'rendezvous'}", results), nprocs=world,
+                       start_method="spawn", join=True)
+    for call, (a, b) in enumerate(zip(results[0], results[1])):
+        n = a.numel()
+        want = sum(torch.randn(n, generator=torch.Generator().manual_seed(1000 * call + r), dtype=torch.float64)
+                   for r in range(world))
+        assert torch.equal(a, b) and torch.allclose(a, want, rtol=0, atol=1e-12), call
+    assert not any(p.name.startswith("fhtp-batchnorm-") for p in Path("/dev/shm").iterdir())  # unlinked

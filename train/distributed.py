@@ -85,16 +85,20 @@ def wrap_model(model: torch.nn.Module, ctx: DistContext) -> torch.nn.Module:
     return DistributedDataParallel(model, device_ids=ids, find_unused_parameters=False)
 
 
-def sync_batchnorm(*modules: torch.nn.Module | None) -> int:
+def sync_batchnorm(*modules: torch.nn.Module | None) -> tuple[int, str]:
     """Make every BatchNorm2d in modules (the model, a training-only head) normalise over all
-    ranks' batches (fhtp.train.synced_batchnorm), in place, before DDP wraps the model; returns
-    how many layers that is."""
+    ranks' batches (fhtp.train.synced_batchnorm), in place, before DDP wraps the model. Every
+    rank calls it at the same point. Returns how many layers that is and the all-reduce they
+    use: shared memory when every rank is on this machine (fhtp.train.shared_memory_reduce),
+    else the process group's."""
+    from .shared_memory_reduce import SharedMemorySum
     from .synced_batchnorm import convert_to_synced_batchnorm, count_synced
 
+    reducer = SharedMemorySum.create()
     present = [m for m in modules if m is not None]
     for module in present:
-        convert_to_synced_batchnorm(module)
-    return sum(count_synced(m) for m in present)
+        convert_to_synced_batchnorm(module, reducer)
+    return sum(count_synced(m) for m in present), "shared memory" if reducer else "the process group's all-reduce"
 
 
 def unwrap_model(model: torch.nn.Module) -> torch.nn.Module:

@@ -271,8 +271,8 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
     scaler = torch.amp.GradScaler("cuda", enabled=amp and device.type == "cuda")
     ema = ModelEMA(model, train_cfg.ema_decay) if train_cfg.ema_decay > 0 else None
     if ctx.enabled and train_cfg.sync_batchnorm:  # after the EMA's copy too, which only evaluates
-        layers = D.sync_batchnorm(model, heatmap)
-        say(f"BatchNorm over all {ctx.world_size} processes' batches: {layers} layers")
+        layers, how = D.sync_batchnorm(model, heatmap)
+        say(f"BatchNorm over all {ctx.world_size} processes' batches: {layers} layers ({how})")
     if heatmap is not None:
         heatmap.attach(model)  # after the EMA's copy of the model, which must not capture
     if state is not None:

@@ -37,7 +37,7 @@ from torch import nn
 class SyncedBatchNorm2d(nn.BatchNorm2d):
     """A BatchNorm2d (or timm's BatchNormAct2d: its drop and act follow) over every rank's batch."""
 
-    def __init__(self, source: nn.BatchNorm2d, group=None):
+    def __init__(self, source: nn.BatchNorm2d, all_reduce=None):
         super().__init__(source.num_features, source.eps, source.momentum, source.affine,
                          source.track_running_stats)
         # The source's own tensors, not copies: the optimizer holds these.
@@ -45,14 +45,15 @@ class SyncedBatchNorm2d(nn.BatchNorm2d):
         for name in ("running_mean", "running_var", "num_batches_tracked"):
             setattr(self, name, getattr(source, name))
         self.training = source.training
-        self.group = group
+        # A sum over the ranks, in place, of a float64 vector: the process group's all-reduce,
+        # or a faster one for ranks of one machine (fhtp.train.shared_memory_reduce).
+        self.all_reduce = all_reduce or dist.all_reduce
         for name in ("drop", "act"):  # timm's BatchNormAct2d
             if hasattr(source, name):
                 self.add_module(name, getattr(source, name))
 
     def _synced(self) -> bool:
-        return self.training and dist.is_available() and dist.is_initialized() \
-            and dist.get_world_size(self.group) > 1
+        return self.training and dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self._normalise(x) if self._synced() else super().forward(x)
@@ -70,7 +71,7 @@ class SyncedBatchNorm2d(nn.BatchNorm2d):
             self.num_batches_tracked.add_(1)
             factor = 1.0 / float(self.num_batches_tracked) if self.momentum is None else self.momentum
             update = (self.running_mean, self.running_var, factor)
-        return _SyncedBatchNorm.apply(x, self.weight, self.bias, self.eps, update, self.group)
+        return _SyncedBatchNorm.apply(x, self.weight, self.bias, self.eps, update, self.all_reduce)
 
 
 class _SyncedBatchNorm(torch.autograd.Function):
@@ -79,13 +80,13 @@ class _SyncedBatchNorm(torch.autograd.Function):
     all-reduced, one small all-reduce per pass."""
 
     @staticmethod
-    def forward(ctx, x, weight, bias, eps, update, group):
+    def forward(ctx, x, weight, bias, eps, update, all_reduce):
         channels = x.shape[1]
         xf = x if x.dtype == torch.float32 else x.float()
         count = x.numel() // channels
         sums = torch.cat([xf.sum(dim=(0, 2, 3)), (xf * xf).sum(dim=(0, 2, 3))]).double()
         sums = torch.cat([sums, sums.new_full((1,), float(count))])
-        dist.all_reduce(sums, group=group)
+        all_reduce(sums)
         n = float(sums[-1])
         if n < 2:
             raise ValueError(f"SyncedBatchNorm2d: {int(n)} value(s) per channel over all ranks; need at least 2")
@@ -104,7 +105,7 @@ class _SyncedBatchNorm(torch.autograd.Function):
         # or fp16 input comes from autocast, which runs BatchNorm in float32 too).
         y = torch.batch_norm(xf, w, b, mean, var.float(), False, 0.0, eps, False).to(x.dtype)
         ctx.save_for_backward(x, w, mean, var.float())
-        ctx.n, ctx.eps, ctx.group, ctx.affine = n, eps, group, weight is not None
+        ctx.n, ctx.eps, ctx.all_reduce, ctx.affine = n, eps, all_reduce, weight is not None
         return y
 
     @staticmethod
@@ -120,7 +121,7 @@ class _SyncedBatchNorm(torch.autograd.Function):
             [True, True, True])
         invstd = torch.rsqrt(var + ctx.eps)
         both = torch.cat([grad_bias.float(), grad_weight.float()]).double()
-        dist.all_reduce(both, group=ctx.group)
+        ctx.all_reduce(both)
         mean_dy = (both[:channels] / ctx.n).float()
         mean_dy_xhat = (both[channels:] / ctx.n).float()
         # dx = w * invstd * (dy - mean(dy) - (x - mean) * invstd * mean(dy * xhat)): the kernel
@@ -134,13 +135,14 @@ class _SyncedBatchNorm(torch.autograd.Function):
         return dx.to(dy.dtype), grad_weight, grad_bias, None, None, None
 
 
-def convert_to_synced_batchnorm(module: nn.Module, group=None) -> nn.Module:
+def convert_to_synced_batchnorm(module: nn.Module, all_reduce=None) -> nn.Module:
     """Replace every BatchNorm2d inside module (timm's BatchNormAct2d included) by a
-    SyncedBatchNorm2d sharing its tensors; returns module (or its replacement if it is one)."""
+    SyncedBatchNorm2d sharing its tensors; returns module (or its replacement if it is one).
+    all_reduce: the in-place sum over the ranks to use (default: dist.all_reduce)."""
     if isinstance(module, nn.BatchNorm2d) and not isinstance(module, SyncedBatchNorm2d):
-        return SyncedBatchNorm2d(module, group)
+        return SyncedBatchNorm2d(module, all_reduce)
     for name, child in module.named_children():
-        replaced = convert_to_synced_batchnorm(child, group)
+        replaced = convert_to_synced_batchnorm(child, all_reduce)
         if replaced is not child:
             setattr(module, name, replaced)
     return module

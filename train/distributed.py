@@ -131,6 +131,19 @@ def average_gradients(module: torch.nn.Module) -> None:
             p.grad /= dist.get_world_size()
 
 
+def finite_everywhere(finite: bool) -> bool:
+    """Whether every rank of an initialised process group says `finite` (each calls this at the
+    same step): a rank that skipped a step alone would leave the others waiting in the next
+    collective until gloo's timeout. `finite` itself on one process."""
+    if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
+        return finite
+    flag = torch.tensor([0 if finite else 1], dtype=torch.int32)
+    if dist.get_backend() == "nccl":
+        flag = flag.cuda()
+    dist.all_reduce(flag)
+    return int(flag.item()) == 0
+
+
 def gather_json(obj, ctx: DistContext) -> list:
     """Every rank's JSON-able obj, in rank order, on every rank (as UTF-8 bytes, never pickled)."""
     if not ctx.enabled:

@@ -70,6 +70,10 @@ def selection_score(summary: dict, action_trained: bool = True) -> tuple[float, 
     return (float(action_trained), -1.0 if acc is None else acc, -math.inf if mepe is None else -mepe)
 
 
+class NonFiniteElsewhere(FloatingPointError):
+    """Another process's loss at this step is not finite (this one's is): every process stops."""
+
+
 class TrainStep:
     """One optimisation step on a collated clip batch: forward (under bf16/fp16 autocast when
     train_cfg.amp), the HTT loss in float32, backward, gradient clipping, the optimizer step.
@@ -79,7 +83,9 @@ class TrainStep:
     heatmap head's weights too, one being built when train_cfg.heatmap_weight > 0). scheduler:
     a per-step schedule to advance after each step; ema: a ModelEMA to update; heatmap: the
     training-only JointHeatmapHead, attached to model, whose loss joins the total. Returns the
-    losses as floats ("heatmap" among them when there is a head).
+    losses as floats ("heatmap" among them when there is a head). A total that is not finite
+    skips the step (no backward) and is returned; under several processes every process skips
+    it, and one whose own total is finite raises NonFiniteElsewhere.
     """
 
     def __init__(self, model: FHTP, train_cfg: TrainConfig, device: torch.device, *,
@@ -118,7 +124,10 @@ class TrainStep:
         if self.heatmap is not None:
             losses["heatmap"] = self.heatmap.loss(batch)
             losses["total"] = losses["total"] + self.heatmap_weight * losses["heatmap"]
-        if not torch.isfinite(losses["total"]):
+        finite = bool(torch.isfinite(losses["total"]))
+        if not D.finite_everywhere(finite):  # every process skips the step, none waits for another
+            if finite:
+                raise NonFiniteElsewhere("the training loss of another process is not finite")
             return {k: float(v.detach()) for k, v in losses.items()}
         self.optimizer.zero_grad(set_to_none=True)
         self.scaler.scale(losses["total"]).backward()
@@ -416,7 +425,10 @@ def _train_epoch(ddp_model: torch.nn.Module, train_step: "TrainStep", batches, e
     steps = 0
     checked: set = set()  # the batch kinds (segment_length) whose gradients were checked under DDP
     for batch, segment_length in batches:
-        losses = train_step(batch, segment_length=segment_length)
+        try:
+            losses = train_step(batch, segment_length=segment_length)
+        except NonFiniteElsewhere as e:
+            raise FloatingPointError(f"{e} at epoch {epoch + 1}, step {steps + 1}; lower --lr") from None
         if not math.isfinite(losses["total"]):
             raise FloatingPointError(f"training loss became {losses['total']} at epoch {epoch + 1}, step {steps + 1} "
                                      f"({', '.join(f'{k} {v:.3g}' for k, v in losses.items())}); lower --lr")

@@ -1,6 +1,6 @@
 """A sum over the processes of one machine through shared memory: the all-reduce of
-SyncedBatchNorm2d's few hundred bytes per layer, where gloo's takes 1.4-1.9 ms on this
-project's 2-core machine (two per layer and step: about 100 ms of a 0.4-0.9 s step).
+SyncedBatchNorm2d's few hundred bytes per layer and pass, where gloo's costs milliseconds on
+this project's 2-core machine (README, the train-throughput section).
 
 Each rank writes its vector into its slot of a shared buffer, then publishes a call counter;
 every rank waits until all counters reach the call, then sums the slots in rank order (so every
@@ -24,7 +24,7 @@ import torch
 import torch.distributed as dist
 
 # Values per rank and call: SyncedBatchNorm2d sends 2 * channels + 1 (the tiny preset's widest
-# BatchNorm has 576 channels; ResNet-18's 512).
+# BatchNorm has 288 channels, ResNet-18's 512).
 CAPACITY = 4096
 _LINE = 64  # bytes between two ranks' counters (one cache line each)
 TIMEOUT_S = 1800.0  # a rank that does not arrive in this long is taken for dead (as gloo's default)
@@ -46,10 +46,13 @@ class SharedMemorySum:
 
     @classmethod
     def create(cls) -> "SharedMemorySum | None":
-        """Every rank calls this at the same point. None when the ranks are not all on this
-        machine, or it is not x86-64, or there is no shared-memory folder: use dist.all_reduce."""
+        """Every rank calls this at the same point. None when the process group is not gloo's
+        (CPU tensors), the ranks are not all on this machine, it is not x86-64, or there is no
+        shared-memory folder: use dist.all_reduce."""
         from .distributed import DistContext, gather_json
 
+        if dist.get_backend() != "gloo":
+            return None
         rank, world_size = dist.get_rank(), dist.get_world_size()
         ctx = DistContext(rank=rank, world_size=world_size)
         folder = "/dev/shm"
@@ -60,9 +63,12 @@ class SharedMemorySum:
             return None
         path = os.path.join(folder, f"fhtp-batchnorm-{secrets.token_hex(8)}") if rank == 0 else None
         path = gather_json(path, ctx)[0]
-        if rank == 0:
-            with open(path, "wb") as f:
-                f.truncate(world_size * _LINE + 2 * world_size * CAPACITY * 8)  # zeros: every counter at 0
+        if rank == 0:  # a new file (never one that exists, or a link), readable by this user alone
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
+            try:
+                os.ftruncate(fd, world_size * _LINE + 2 * world_size * CAPACITY * 8)  # zeros: every counter at 0
+            finally:
+                os.close(fd)
         dist.barrier()
         try:
             reducer = cls(path, rank, world_size)

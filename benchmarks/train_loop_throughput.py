@@ -22,9 +22,9 @@ processes (gloo), each with --threads threads, the model in DistributedDataParal
 DistributedSampler's share of the data, and the preset's batches divided among them (a rank
 takes batch / N items, as fhtp-train's --batch-size and --frame-batch-size would be set to keep
 the recipe's batch), so a row's frames/s is the whole step's: every rank's frames over rank 0's
-time (the gradients' all-reduce keeps the ranks in step). --batchnorm synced measures those rows
-with fhtp-train's --sync-batchnorm (BatchNorm statistics over every rank's batch); per-process,
-the default, without it.
+time (the gradients' all-reduce keeps the ranks in step). --batchnorm synced, the default, measures
+those rows with BatchNorm statistics over every rank's batch, as fhtp-train trains by default;
+per-process as with its --no-sync-batchnorm.
 """
 from __future__ import annotations
 
@@ -57,7 +57,7 @@ class LoopRow:
     step_ms_p95: float
     train_frames_per_s: float  # frames of the measured steps (every process's) / their total time
     ranks: int = 1  # training processes (DistributedDataParallel over gloo when > 1)
-    batchnorm: str = "per-process"  # "synced": fhtp-train --sync-batchnorm (ranks > 1 only)
+    batchnorm: str = "synced"  # "per-process": fhtp-train --no-sync-batchnorm (ranks > 1 only)
 
 
 def _int_list(text: str, option: str) -> list[int]:
@@ -147,7 +147,7 @@ def _rank_main(rank: int, ranks: int, port: int, setup: dict, stage: str, worker
 
 
 def measure_ranks(setup: dict, stage: str, workers: int, threads: int, steps: int, warmup: int, ranks: int,
-                  batchnorm: str = "per-process") -> LoopRow:
+                  batchnorm: str = "synced") -> LoopRow:
     """measure_stage over `ranks` training processes, each opening the data as `setup` says."""
     import torch.multiprocessing as mp
 
@@ -198,9 +198,9 @@ def markdown(rows: list[LoopRow], header: str) -> str:
 @click.option("--ranks", "ranks_list", default="1", show_default=True,
               help="Comma-separated counts of training processes (DistributedDataParallel over gloo, the preset's "
                    "batches divided among them), one row each.")
-@click.option("--batchnorm", "batchnorm_list", default="per-process", show_default=True,
+@click.option("--batchnorm", "batchnorm_list", default="synced", show_default=True,
               help=f"Comma-separated, of {', '.join(BATCHNORMS)}: each row of several processes once per value "
-                   "(synced = fhtp-train --sync-batchnorm).")
+                   "(per-process = fhtp-train --no-sync-batchnorm).")
 @click.option("--threads", type=click.IntRange(min=1), default=None,
               help="torch threads per training process (default: all cores).")
 @click.option("--skin-tone-augment", "skin_tone_prob", type=click.FloatRange(min=0, max=1), default=0.0,

@@ -1,6 +1,6 @@
 """Two processes on the CPU (gloo) through torchrun and fhtp-train: the run trains (a
 single-frame epoch, then clip epochs) and both ranks hold bit-identical weights after every epoch,
-with per-process BatchNorm and with --sync-batchnorm; --batch-size and --frame-batch-size are per
+with synchronised BatchNorm (the default) and with --no-sync-batchnorm; --batch-size and --frame-batch-size are per
 process."""
 from __future__ import annotations
 
@@ -27,8 +27,7 @@ def test_two_gloo_processes_train_and_agree_on_the_weights(tmp_path_factory, tmp
            "--epochs", "4", "--frame-epochs", "1", "--batch-size", "2", "--frame-batch-size", "16", "--workers", "0", "--lr", "1e-3", "--threads", "1", "--no-progress"]
     for s in SMALL_SETS:
         cmd += ["--set", s]
-    if sync_batchnorm:
-        cmd.append("--sync-batchnorm")
+    cmd.append("--sync-batchnorm" if sync_batchnorm else "--no-sync-batchnorm")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -70,7 +70,8 @@ def _option_name(param: str) -> str:
               help="The backbone in NHWC memory layout, oneDNN's fast convolutions (default: the preset's).")
 @click.option("--sync-batchnorm/--no-sync-batchnorm", default=None,
               help="With several processes (torchrun), BatchNorm statistics over every process's batch, as one "
-                   "process computes them (default: off; it costs time, see the README); no effect on one process.")
+                   "process computes them (default: on; --no-sync-batchnorm: each process's own); no effect on one "
+                   "process.")
 @click.option("--frame-epochs", type=click.IntRange(min=0),
               help="How many of the epochs are the single-frame stage that comes first (default: the preset's).")
 @click.option("--frame-mix-every", "frame_mix_every", type=click.IntRange(min=0),

@@ -57,9 +57,9 @@ class TrainConfig:
     channels_last: bool = False  # the backbone's weights and activations in NHWC (oneDNN's fast convolutions)
     val_every: int = 1  # validate every n-th epoch (and always after the last)
     # Several processes: BatchNorm's batch statistics over every process's share of the batch
-    # (fhtp.train.synced_batchnorm), so N processes train as one; off by default, because on
-    # 2 cores it made the step slower than one process's (README); no effect on one process.
-    sync_batchnorm: bool = False
+    # (fhtp.train.synced_batchnorm), so N processes train as one (per process, two demo runs lost
+    # 1.3-2.0 mm of MEPE: README, Results); no effect on one process.
+    sync_batchnorm: bool = True
 
     def validate(self) -> "TrainConfig":
         def need(cond: bool, name: str, why: str) -> None:

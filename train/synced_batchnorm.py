@@ -5,8 +5,8 @@ two processes, the tiny preset's single-frame steps see 32 frames and its clip s
 instead of 64 and 4, and both two-process demo runs lost 1.3-2.0 mm of MEPE against one
 process (README, Results). torch.nn.SyncBatchNorm fixes that on GPUs only: it refuses CPU
 tensors. SyncedBatchNorm2d does it with BatchNorm's own eval-mode kernels and two small
-all-reduces per layer and step, one in the forward and one in the backward (gloo on the CPU,
-NCCL on CUDA; only gloo is tested here):
+all-reduces per layer and step, one in the forward and one in the backward (through gloo or
+shared memory on the CPU, NCCL on CUDA; only the CPU's are tested here):
 
 - forward: each process's per-channel count, sum and sum of squares, all-reduced (combined in
   float64: the variance is E[x^2] - E[x]^2), then BatchNorm's fused eval-mode kernel with the
@@ -15,11 +15,12 @@ NCCL on CUDA; only gloo is tested here):
   all-reduced, so that with DDP's averaging of the parameter gradients a step of N processes
   equals one process's step over the whole batch.
 
-It costs time: the all-reduces, and a few more passes over the activations than BatchNorm's
-training kernels. On this project's 2-core machine, whose gloo all-reduce of a few hundred
-bytes takes 1.4-1.9 ms, the tiny preset's step of 2 processes x 32 frames took 1.7x
-as long as with per-process BatchNorm, longer than one process's step of 64 frames (README,
-Results); so fhtp-train uses it only with --sync-batchnorm.
+It costs time: the all-reduces, and more ops per layer than BatchNorm's fused training kernel.
+Through gloo, whose small all-reduce is slow on this project's 2-core machine, two processes
+with it were about as fast as one, so fhtp.train.distributed.sync_batchnorm hands the layers a
+shared-memory sum when every rank is on one machine (fhtp.train.shared_memory_reduce); the
+measured costs are in the README's train-throughput section. fhtp-train uses it for several
+processes unless --no-sync-batchnorm.
 
 Only in training mode, and only while the process group has several ranks; otherwise the
 layer is the BatchNorm2d it replaced, so evaluation on one rank and the exported graphs are

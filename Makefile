@@ -35,27 +35,39 @@ demo:
 # in docs/ (learning curves, a contact sheet of the demo clip with predictions drawn).
 # The benchmark's 6 subjects (test 5-6, validation 4) plus 12 extra training subjects, then the
 # tiny preset (fhtp.train.optim.TRAIN_PRESETS, in its NCHW layout) for 4 single-frame and 3 clip
-# epochs with half the training clips' hands re-coloured to another skin tone, on two threads; on
-# cores shared with other jobs pass THREADS=1, which is faster there. The regenerated tree's files
+# epochs with half the training clips' hands re-coloured to another skin tone. It trains on PROCS
+# processes of one thread each (torchrun, BatchNorm synchronised over them, each taking 1/PROCS of
+# the recipe's 4 clips and 64 single frames per step); PROCS=1 trains in one process of THREADS
+# threads (on cores shared with other jobs THREADS=1 is faster there). The regenerated tree's files
 # are new, so its old frame cache (22 GB) is deleted rather than left beside the new one. Its
 # measured time on each machine: README, "Results on the generated benchmark" (on the slower AMD
 # machine it needs more than one 90-minute stretch: `make demo-model-resume` finishes it).
+PROCS ?= 2
 THREADS ?= 2
 DEMO_DATA ?= runs/demo-data
 DEMO_RUN ?= runs/demo-model
+ifeq ($(PROCS),1)
+DEMO_TRAIN = $(VENV)/bin/fhtp-train --threads $(THREADS)
+DEMO_BATCHES =
+else
+DEMO_TRAIN = OMP_NUM_THREADS=1 $(VENV)/bin/torchrun --standalone --nproc-per-node $(PROCS) $(VENV)/bin/fhtp-train \
+	--threads 1 --sync-batchnorm
+DEMO_BATCHES = --batch-size $(shell expr 4 / $(PROCS)) --frame-batch-size $(shell expr 64 / $(PROCS))
+endif
 demo-model: venv
 	$(VENV)/bin/fhtp-synth --format fpha --out $(DEMO_DATA) --subjects 6 --test-subjects 2 --extra-train-subjects 12 \
 		--sequences-per-action 5 --frame-size 480x270 --seed 0 --workers 2 --overwrite
 	rm -rf $(DEMO_RUN) $(DEMO_DATA)-cache
-	$(VENV)/bin/fhtp-train --preset tiny --data synth --root $(DEMO_DATA) --cache-dir $(DEMO_DATA)-cache \
-		--out $(DEMO_RUN) --seed 0 --epochs 7 --frame-epochs 4 --skin-tone-augment 0.5 --threads $(THREADS) --no-progress
+	$(DEMO_TRAIN) --preset tiny --data synth --root $(DEMO_DATA) --cache-dir $(DEMO_DATA)-cache \
+		--out $(DEMO_RUN) --seed 0 --epochs 7 --frame-epochs 4 --skin-tone-augment 0.5 $(DEMO_BATCHES) --no-progress
 	$(MAKE) demo-bundle
 
 # `make demo-model-resume`: finish a `make demo-model` whose training was cut short (a session that
 # ended, Ctrl-C): fhtp-train continues from the run's last finished epoch (bit-exactly with the same
-# THREADS), then the same export, clip and figures. A run that has all its epochs is not trained again.
+# PROCS and THREADS), then the same export, clip and figures. A run that has all its epochs is not
+# trained again.
 demo-model-resume: venv
-	$(VENV)/bin/fhtp-train --resume --out $(DEMO_RUN) --threads $(THREADS) --no-progress
+	$(DEMO_TRAIN) --resume --out $(DEMO_RUN) --no-progress
 	$(MAKE) demo-bundle
 
 # The steps after training: the bundle from the run's best checkpoint, the sample clip and its

@@ -30,15 +30,19 @@ _LINE = 64  # bytes between two ranks' counters (one cache line each)
 TIMEOUT_S = 1800.0  # a rank that does not arrive in this long is taken for dead (as gloo's default)
 
 
+def _buffer_bytes(world_size: int) -> int:
+    """The counters (a cache line per rank), then two sets of world_size slots of CAPACITY float64."""
+    return world_size * _LINE + 2 * world_size * CAPACITY * 8
+
+
 class SharedMemorySum:
     """sum(tensor) over the ranks of the default process group, in place, for float64 1-D
     tensors of at most CAPACITY values; longer ones go through dist.all_reduce."""
 
     def __init__(self, path: str, rank: int, world_size: int):
         self.rank, self.world_size, self.calls = rank, world_size, 0
-        size = world_size * _LINE + 2 * world_size * CAPACITY * 8
         with open(path, "r+b") as f:
-            self._map = mmap.mmap(f.fileno(), size)
+            self._map = mmap.mmap(f.fileno(), _buffer_bytes(world_size))
         counters = np.frombuffer(self._map, dtype=np.int64, count=world_size * _LINE // 8)
         self._counters = counters[:: _LINE // 8]  # one int64 per rank, a cache line apart
         self._slots = np.frombuffer(self._map, dtype=np.float64, offset=world_size * _LINE,
@@ -66,7 +70,7 @@ class SharedMemorySum:
         if rank == 0:  # a new file (never one that exists, or a link), readable by this user alone
             fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
             try:
-                os.ftruncate(fd, world_size * _LINE + 2 * world_size * CAPACITY * 8)  # zeros: every counter at 0
+                os.ftruncate(fd, _buffer_bytes(world_size))  # zeros: every counter at 0
             finally:
                 os.close(fd)
         dist.barrier()

@@ -120,28 +120,25 @@ def all_reduce_mean(values: dict[str, float], ctx: DistContext) -> dict[str, flo
     return {k: float(v) / ctx.world_size for k, v in zip(keys, t.tolist())}
 
 
-def average_gradients(module: torch.nn.Module) -> None:
-    """Average module's gradients over the ranks of an initialised process group: for
-    training-only modules that DistributedDataParallel does not wrap. A no-op otherwise."""
-    if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
-        return
-    for p in module.parameters():
-        if p.grad is not None:
-            dist.all_reduce(p.grad)
-            p.grad /= dist.get_world_size()
-
-
-def finite_everywhere(finite: bool) -> bool:
-    """Whether every rank of an initialised process group says `finite` (each calls this at the
-    same step): a rank that skipped a step alone would leave the others waiting in the next
-    collective until gloo's timeout. `finite` itself on one process."""
+def average_gradients_and_check_finite(module: torch.nn.Module | None, finite: bool) -> bool:
+    """Average module's gradients over the ranks of an initialised process group (a training-only
+    module that DistributedDataParallel does not wrap; None: no gradients) and learn whether every
+    rank says `finite` (its loss at this step), in one all-reduce: each of the ranks calls this
+    after the same backward, so a rank whose loss is not finite does not leave the others waiting
+    in the next collective until gloo's timeout. One process: `finite`, nothing sent."""
     if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
         return finite
-    flag = torch.tensor([0 if finite else 1], dtype=torch.int32)
-    if dist.get_backend() == "nccl":
-        flag = flag.cuda()
-    dist.all_reduce(flag)
-    return int(flag.item()) == 0
+    grads = [p.grad for p in module.parameters() if p.grad is not None] if module is not None else []
+    like = grads[0] if grads else torch.empty(0, device="cuda" if dist.get_backend() == "nccl" else "cpu")
+    flag = torch.tensor([0.0 if finite else 1.0], dtype=like.dtype, device=like.device)
+    flat = torch.cat([g.reshape(-1) for g in grads] + [flag])  # the flag apart: a NaN gradient leaves it a count
+    dist.all_reduce(flat)
+    everywhere = float(flat[-1]) == 0.0
+    offset, world = 0, dist.get_world_size()
+    for g in grads:
+        g.copy_(flat[offset:offset + g.numel()].view_as(g)).div_(world)
+        offset += g.numel()
+    return everywhere
 
 
 def gather_json(obj, ctx: DistContext) -> list:

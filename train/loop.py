@@ -84,8 +84,9 @@ class TrainStep:
     a per-step schedule to advance after each step; ema: a ModelEMA to update; heatmap: the
     training-only JointHeatmapHead, attached to model, whose loss joins the total. Returns the
     losses as floats ("heatmap" among them when there is a head). A total that is not finite
-    skips the step (no backward) and is returned; under several processes every process skips
-    it, and one whose own total is finite raises NonFiniteElsewhere.
+    skips the optimizer step (after the backward, which the other processes' gradient all-reduce
+    needs) and is returned; under several processes every process skips it, and one whose own
+    total is finite raises NonFiniteElsewhere.
     """
 
     def __init__(self, model: FHTP, train_cfg: TrainConfig, device: torch.device, *,
@@ -125,14 +126,14 @@ class TrainStep:
             losses["heatmap"] = self.heatmap.loss(batch)
             losses["total"] = losses["total"] + self.heatmap_weight * losses["heatmap"]
         finite = bool(torch.isfinite(losses["total"]))
-        if not D.finite_everywhere(finite):  # every process skips the step, none waits for another
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(losses["total"]).backward()  # under DDP every process joins the gradients' all-reduce
+        # The heatmap head is outside DistributedDataParallel: its gradients are averaged by hand,
+        # in the same all-reduce that tells every process whether all losses are finite.
+        if not D.average_gradients_and_check_finite(self.heatmap, finite):  # every process skips the step
             if finite:
                 raise NonFiniteElsewhere("the training loss of another process is not finite")
             return {k: float(v.detach()) for k, v in losses.items()}
-        self.optimizer.zero_grad(set_to_none=True)
-        self.scaler.scale(losses["total"]).backward()
-        if self.heatmap is not None:
-            D.average_gradients(self.heatmap)  # outside DistributedDataParallel: average by hand
         if self.clip_norm > 0:
             self.scaler.unscale_(self.optimizer)
             torch.nn.utils.clip_grad_norm_(self.params, self.clip_norm)

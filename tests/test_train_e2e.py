@@ -142,6 +142,19 @@ def test_a_resume_with_another_training_setting_names_its_option(trained_run):
         "--resume keeps the run's training settings (only --epochs may change)"]
 
 
+def test_a_run_saved_before_sync_batchnorm_existed_resumes_with_its_per_process_batchnorm(trained_run, tmp_path):
+    import shutil
+
+    run = tmp_path / "old"
+    shutil.copytree(trained_run, run)
+    config = json.loads((run / "config.json").read_text())
+    del config["train"]["sync_batchnorm"]  # as fhtp-train wrote it before the setting
+    (run / "config.json").write_text(json.dumps(config))
+    result = CliRunner().invoke(train_main, ["--out", str(run), "--resume", "--sync-batchnorm"])
+    assert result.exit_code == 2
+    assert f"the run in {run} was trained with sync_batchnorm=False;" in result.output
+
+
 def test_skin_recolouring_on_the_real_fpha_layout_is_one_line(tree, tmp_path):
     result = CliRunner().invoke(train_main, ["--preset", "tiny", "--data", "fpha", "--root", str(tree), "--out",
                                              str(tmp_path / "r"), "--skin-tone-augment", "0.5", "--set", "text_encoder=onehot"])

@@ -120,7 +120,7 @@ def train_main(preset, data_kind, root, overrides, run_dir, resume, epochs, batc
         if preset and preset != cfg.preset:
             raise click.UsageError(f"--preset {preset}: the run in {run_dir} was made with preset {cfg.preset}; "
                                    f"--resume continues it with its own (drop --preset or choose another --out)")
-        saved_train = TrainConfig.from_dict(saved["train"], source=f"{run_dir}/config.json")
+        saved_train = TrainConfig.from_saved(saved["train"], source=f"{run_dir}/config.json")
         differing = [k for k, v in cli_train.items() if v is not None and k != "epochs" and v != getattr(saved_train, k)]
         if differing:
             k = differing[0]

@@ -19,6 +19,9 @@ from fhtp.models.config import ConfigError, _coerce
 
 
 SCHEDULES = ("step", "cosine")
+# What runs saved before a setting existed trained with, where its default is now another:
+# each process's own BatchNorm statistics (sync_batchnorm came, off, then on by default).
+SETTINGS_BEFORE_THEY_EXISTED = {"sync_batchnorm": False}
 
 
 @dataclass
@@ -98,6 +101,13 @@ class TrainConfig:
             raise ConfigError(f"{source}: unknown training setting(s): {', '.join(unknown)}")
         hints = typing.get_type_hints(cls)
         return cls(**{k: _coerce(k, v, hints[k], source) for k, v in data.items()}).validate()
+
+    @classmethod
+    def from_saved(cls, data: dict, source: str) -> "TrainConfig":
+        """A run's saved settings (its config.json). A setting added after the run was saved, whose
+        default now differs from what training did before it existed, takes that earlier value:
+        a resume goes on training the run's own way."""
+        return cls.from_dict({**SETTINGS_BEFORE_THEY_EXISTED, **data}, source=source)
 
     def replace(self, **changes) -> "TrainConfig":
         return TrainConfig.from_dict({**self.to_dict(), **{k: v for k, v in changes.items() if v is not None}})

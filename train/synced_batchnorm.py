@@ -131,8 +131,9 @@ class _SyncedBatchNorm(torch.autograd.Function):
         b = -a * invstd * mean_dy_xhat
         c = -a * mean_dy - b * mean
         dx.addcmul_(xf, b.view(shape)).add_(c.view(shape))
-        if not ctx.affine:  # this rank's own weight and bias gradients: DDP averages them
+        if not ctx.affine:
             grad_weight = grad_bias = None
+        # The weight's and bias's gradients are this rank's own sums: DDP averages them.
         return dx.to(dy.dtype), grad_weight, grad_bias, None, None, None
 
 

@@ -76,6 +76,14 @@ def _reduce_worker(rank: int, world: int, init: str, results) -> None:
         head[0].bias.grad[0] = float("nan") if rank == 1 else 0.0  # a gradient, not a loss, not finite
         seen.append(average_gradients_and_check_finite(head, finite=True))
         seen.append(average_gradients_and_check_finite(None, finite=rank == 1))  # no head: the flag alone
+        # A parameter outside one rank's loss (no gradient there) counts as zero in the mean, and
+        # one outside every rank's keeps no gradient; a rank without one still sends its place.
+        for p in head.parameters():
+            p.grad = torch.ones_like(p) * 4.0 if rank == 0 else None
+        head[0].weight.grad = torch.ones_like(head[0].weight) * 2.0
+        head[1].bias.grad = None
+        seen.append(average_gradients_and_check_finite(head, finite=True))
+        results[f"partial{rank}"] = [None if p.grad is None else p.grad.unique().tolist() for p in head.parameters()]
         results[f"seen{rank}"] = seen
     finally:
         dist.destroy_process_group()
@@ -88,4 +96,6 @@ def test_the_heatmap_heads_gradients_are_averaged_in_the_all_reduce_that_agrees_
     # Rank 0 holds i + 1, rank 1 twice that: the mean is 1.5 (i + 1) on both.
     assert results["grads0"] == results["grads1"] == [[1.5 * (i + 1)] for i in range(4)]
     # Both ranks learn the same: all finite; one not; a NaN gradient is no loss's verdict; the flag alone.
-    assert results["seen0"] == results["seen1"] == [True, False, True, False]
+    assert results["seen0"] == results["seen1"] == [True, False, True, False, True]
+    # Gradients on both ranks (2, 2), on rank 0 alone (4, none), on neither.
+    assert results["partial0"] == results["partial1"] == [[2.0], [2.0], [2.0], None]

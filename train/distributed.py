@@ -122,22 +122,39 @@ def all_reduce_mean(values: dict[str, float], ctx: DistContext) -> dict[str, flo
 
 def average_gradients_and_check_finite(module: torch.nn.Module | None, finite: bool) -> bool:
     """Average module's gradients over the ranks of an initialised process group (a training-only
-    module that DistributedDataParallel does not wrap; None: no gradients) and learn whether every
+    module that DistributedDataParallel does not wrap; None: no gradients; a parameter without a
+    gradient on some ranks counts as zero there, as under DistributedDataParallel, and one
+    without a gradient on any rank keeps None) and learn whether every
     rank says `finite` (its loss at this step), in one all-reduce: each of the ranks calls this
     after the same backward, so a rank whose loss is not finite does not leave the others waiting
     in the next collective until gloo's timeout. One process: `finite`, nothing sent."""
     if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
         return finite
-    grads = [p.grad for p in module.parameters() if p.grad is not None] if module is not None else []
-    like = grads[0] if grads else torch.empty(0, device="cuda" if dist.get_backend() == "nccl" else "cpu")
-    flag = torch.tensor([0.0 if finite else 1.0], dtype=like.dtype, device=like.device)
-    flat = torch.cat([g.reshape(-1) for g in grads] + [flag])  # the flag apart: a NaN gradient leaves it a count
+    # Every trainable parameter has its place in the flat tensor on every rank, with a zero
+    # gradient where this rank has none, and a count of the ranks that have one: the ranks
+    # agree on the tensor's length even when a parameter was outside one rank's loss.
+    params = [p for p in module.parameters() if p.requires_grad] if module is not None else []
+    like = next((p.grad for p in params if p.grad is not None), params[0] if params else None)
+    if like is None:
+        like = torch.empty(0, device="cuda" if dist.get_backend() == "nccl" else "cpu")
+    grads = [p.grad.reshape(-1) if p.grad is not None else torch.zeros(p.numel(), dtype=like.dtype, device=like.device)
+             for p in params]
+    present = [1.0 if p.grad is not None else 0.0 for p in params]
+    flags = torch.tensor(present + [0.0 if finite else 1.0], dtype=like.dtype, device=like.device)
+    flat = torch.cat(grads + [flags])  # the flags apart: a NaN gradient leaves them counts
     dist.all_reduce(flat)
     everywhere = float(flat[-1]) == 0.0
+    counts = flat[flat.numel() - len(params) - 1:-1].tolist()
     offset, world = 0, dist.get_world_size()
-    for g in grads:
-        g.copy_(flat[offset:offset + g.numel()].view_as(g)).div_(world)
-        offset += g.numel()
+    for p, count in zip(params, counts):
+        piece = flat[offset:offset + p.numel()].view_as(p)
+        offset += p.numel()
+        if count == 0:  # no rank has a gradient: it stays None, and the optimizer leaves it alone
+            continue
+        if p.grad is None:
+            p.grad = piece.div(world)
+        else:
+            p.grad.copy_(piece).div_(world)
     return everywhere
 
 

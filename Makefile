@@ -39,7 +39,7 @@ demo:
 # processes of one thread each (torchrun, BatchNorm synchronised over them, each taking 1/PROCS of
 # the recipe's 4 clips and 64 single frames per step); PROCS=1 trains in one process of THREADS
 # threads (on cores shared with other jobs THREADS=1 is faster there). The regenerated tree's files
-# are new, so its old frame cache (22 GB) is deleted rather than left beside the new one. Its
+# are new, so the old frame cache (25 GB) is deleted rather than left beside the new one. Its
 # measured time on each machine: README, "Results on the generated benchmark" (on the slower AMD
 # machine it needs more than one 90-minute stretch: `make demo-model-resume` finishes it).
 PROCS ?= 2
@@ -54,20 +54,26 @@ DEMO_TRAIN = OMP_NUM_THREADS=1 $(VENV)/bin/torchrun --standalone --nproc-per-nod
 	--threads 1 --sync-batchnorm
 DEMO_BATCHES = --batch-size $(shell expr 4 / $(PROCS)) --frame-batch-size $(shell expr 64 / $(PROCS))
 endif
+DEMO_SYNTH = $(VENV)/bin/fhtp-synth --format fpha --out $(DEMO_DATA) --subjects 6 --test-subjects 2 \
+	--extra-train-subjects 12 --sequences-per-action 5 --frame-size 480x270 --seed 0 --workers 2
+DEMO_RECIPE = --preset tiny --data synth --root $(DEMO_DATA) --cache-dir $(DEMO_DATA)-cache --out $(DEMO_RUN) \
+	--seed 0 --epochs 7 --frame-epochs 4 --skin-tone-augment 0.5 $(DEMO_BATCHES) --no-progress
 demo-model: venv
-	$(VENV)/bin/fhtp-synth --format fpha --out $(DEMO_DATA) --subjects 6 --test-subjects 2 --extra-train-subjects 12 \
-		--sequences-per-action 5 --frame-size 480x270 --seed 0 --workers 2 --overwrite
 	rm -rf $(DEMO_RUN) $(DEMO_DATA)-cache
-	$(DEMO_TRAIN) --preset tiny --data synth --root $(DEMO_DATA) --cache-dir $(DEMO_DATA)-cache \
-		--out $(DEMO_RUN) --seed 0 --epochs 7 --frame-epochs 4 --skin-tone-augment 0.5 $(DEMO_BATCHES) --no-progress
+	$(DEMO_SYNTH) --overwrite
+	$(DEMO_TRAIN) $(DEMO_RECIPE)
 	$(MAKE) demo-bundle
 
-# `make demo-model-resume`: finish a `make demo-model` whose training was cut short (a session that
-# ended, Ctrl-C): fhtp-train continues from the run's last finished epoch (bit-exactly with the same
-# PROCS and THREADS), then the same export, clip and figures. A run that has all its epochs is not
-# trained again.
+# `make demo-model-resume`: finish a `make demo-model` that was cut short (a session that ended,
+# Ctrl-C), wherever it was: a generation cut short continues from its finished sequences (fhtp-synth
+# --resume, the same bytes), then the training starts; a training cut short continues from the run's
+# last finished epoch (bit-exactly with the same PROCS and THREADS; a run with all its epochs is not
+# trained again); then the same export, clip and figures. The old run and frame cache were deleted
+# before the generation started, so neither is mixed with the new tree.
 demo-model-resume: venv
-	$(DEMO_TRAIN) --resume --out $(DEMO_RUN) --no-progress
+	if [ -d $(DEMO_DATA).partial ]; then $(DEMO_SYNTH) --resume; fi
+	if [ -f $(DEMO_RUN)/last.safetensors ]; then $(DEMO_TRAIN) --resume --out $(DEMO_RUN) --no-progress; \
+	else rm -rf $(DEMO_RUN) && $(DEMO_TRAIN) $(DEMO_RECIPE); fi
 	$(MAKE) demo-bundle
 
 # The steps after training: the bundle from the run's best checkpoint, the sample clip and its

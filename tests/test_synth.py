@@ -224,6 +224,65 @@ def test_cli_refuses_to_overwrite_a_non_empty_folder(tmp_path):
     assert (tmp_path / "keep.txt").read_text() == "mine"
 
 
+class _Cut(Exception):
+    """Stands for a session's end in the middle of a generation."""
+
+
+def _cut_after(n: int):
+    def progress(done, total):
+        if done == n:
+            raise _Cut
+    return progress
+
+
+def _fpha_cli_args(out: Path) -> list[str]:
+    a = FPHA_ARGS
+    return ["--format", "fpha", "--out", str(out), "--subjects", str(a["subjects"]), "--test-subjects", str(a["test_subjects"]),
+            "--sequences-per-action", str(a["sequences_per_action"]), "--seed", str(a["seed"]),
+            "--actions", ",".join(a["actions"]), "--frame-size", "96x54", "--duration-scale", str(a["duration_scale"])]
+
+
+def test_a_generation_cut_short_resumes_from_its_finished_sequences_to_the_same_bytes(fpha_tree, tmp_path):
+    out = tmp_path / "cut"
+    with pytest.raises(_Cut):  # two workers: the pool is torn down in the middle of sequences
+        generate(SynthConfig(out=str(out), workers=2, **FPHA_ARGS), progress=_cut_after(5))
+    assert not out.exists() and (tmp_path / "cut.partial").is_dir()
+    r = CliRunner().invoke(synth_main, _fpha_cli_args(out) + ["--resume"])
+    assert r.exit_code == 0, r.output
+    assert "resuming: 5 sequences" in r.output and "(7 sequences," in r.output
+    a, b = _files(fpha_tree), _files(out)
+    assert a.keys() == b.keys()
+    assert [k for k in a if a[k] != b[k]] == []
+    assert not (tmp_path / "cut.partial").exists()
+
+
+def test_an_h2o_generation_cut_short_resumes_to_the_same_bytes(tmp_path_factory, tmp_path):
+    reference = make_tree(tmp_path_factory, "h2o", **H2O_ARGS)
+    cfg = SynthConfig(out=str(tmp_path / "cut"), **H2O_ARGS)
+    with pytest.raises(_Cut):
+        generate(cfg, progress=_cut_after(7))
+    generate(cfg, resume=True)
+    a, b = _files(reference), _files(tmp_path / "cut")
+    assert a.keys() == b.keys()
+    assert [k for k in a if a[k] != b[k]] == []
+
+
+def test_an_unfinished_generation_is_neither_lost_nor_continued_with_other_settings(tmp_path):
+    out = tmp_path / "cut"
+    with pytest.raises(_Cut):
+        generate(SynthConfig(out=str(out), **FPHA_ARGS), progress=_cut_after(2))
+    partial = sorted((tmp_path / "cut.partial").rglob("*"))
+    r = CliRunner().invoke(synth_main, _fpha_cli_args(out))  # neither --resume nor --overwrite
+    assert r.exit_code != 0 and "holds an unfinished generation; --resume continues it" in r.output
+    r = CliRunner().invoke(synth_main, _fpha_cli_args(out)[:-2] + ["--duration-scale", "0.3", "--resume"])
+    assert r.exit_code != 0 and "has duration_scale=0.2, this command 0.3" in r.output and "Traceback" not in r.output
+    assert sorted((tmp_path / "cut.partial").rglob("*")) == partial
+    r = CliRunner().invoke(synth_main, _fpha_cli_args(out) + ["--resume", "--overwrite"])
+    assert r.exit_code != 0 and "give one" in r.output
+    r = CliRunner().invoke(synth_main, _fpha_cli_args(tmp_path / "never") + ["--resume"])
+    assert r.exit_code != 0 and "never.partial: no unfinished generation to continue" in r.output
+
+
 @pytest.mark.parametrize("sigma", [1.6, 1.8, 2.2, 2.75, 3.4, 4.4])
 def test_large_frame_defocus_blurs_by_the_requested_sigma(sigma):
     # At 1080p a sequence's defocus sigma reaches 4.4 px and goes through a stack blur: its

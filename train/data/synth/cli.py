@@ -10,7 +10,7 @@ import click
 from fhtp.runtime.errors import FhtpCommand, FhtpError
 
 from .actions import ACTIONS
-from .generate import SynthConfig, generate
+from .generate import SynthConfig, generate, unfinished_work
 
 
 def _size(ctx, param, value):
@@ -58,10 +58,14 @@ def _skin_tones(ctx, param, values) -> tuple[tuple[int, int], ...]:
 @click.option("--duration-scale", type=float, default=1.0, show_default=True, help="Scale sequence durations (<1: shorter).")
 @click.option("--jpeg-quality", type=int, default=90, show_default=True, help="FPHA frames' JPEG quality.")
 @click.option("--workers", type=int, default=1, show_default=True, help="Parallel processes (output does not depend on it).")
-@click.option("--overwrite", is_flag=True, help="Replace a non-empty output folder.")
+@click.option("--overwrite", is_flag=True, help="Replace a non-empty output folder (and an unfinished generation).")
+@click.option("--resume", is_flag=True,
+              help="Continue the unfinished generation of --out (cut short: a session's end, Ctrl-C; kept in "
+                   "OUT.partial) from its finished sequences; give the same settings. The bytes are those of a "
+                   "run that was not cut.")
 @click.option("--quiet", is_flag=True, help="No progress output.")
 def main(fmt, out, subjects, test_subjects, val_subjects, extra_train_subjects, skin_tones, seed, sequences_per_action, frame_size,
-         actions, duration_scale, jpeg_quality, workers, overwrite, quiet):
+         actions, duration_scale, jpeg_quality, workers, overwrite, resume, quiet):
     """Generate subjects x actions x sequences with full ground truth (3D joints, actions,
     objects, per-frame hand types) in the real datasets' layouts, plus hand-type labels
     in both formats and synth_summary.{json,md}."""
@@ -71,6 +75,12 @@ def main(fmt, out, subjects, test_subjects, val_subjects, extra_train_subjects, 
                       sequences_per_action=sequences_per_action, seed=seed,
                       frame_size=frame_size, actions=tuple(a.strip() for a in actions.split(",") if a.strip()) if actions else None,
                       duration_scale=duration_scale, jpeg_quality=jpeg_quality, workers=max(1, workers))
+    if resume and overwrite:
+        raise click.UsageError("--resume continues an unfinished generation and --overwrite starts over: give one")
+    before = unfinished_work(cfg) if resume else None
+    skipped_sequences, skipped_frames = before or (0, 0)
+    if before and not quiet:
+        click.echo(f"resuming: {skipped_sequences} sequences ({skipped_frames} frames) already written", err=True)
     t0 = time.perf_counter()
     cpu0 = _cpu_seconds()
 
@@ -79,15 +89,17 @@ def main(fmt, out, subjects, test_subjects, val_subjects, extra_train_subjects, 
             click.echo(f"\r{done}/{total} sequences ({time.perf_counter() - t0:.0f} s)", nl=False, err=True)
 
     try:
-        summary = generate(cfg, overwrite=overwrite, progress=progress)
+        summary = generate(cfg, overwrite=overwrite, progress=progress, resume=resume)
     except OSError as e:
         raise FhtpError(f"{getattr(e, 'filename', None) or out}: {e.strerror or e}") from None
     dt = time.perf_counter() - t0
     cpu = _cpu_seconds() - cpu0
     if not quiet:
         click.echo("", err=True)
-        click.echo(f"wrote {summary['sequences']} sequences, {summary['frames']} frames to {out} in {dt:.1f} s: "
-                   f"{summary['frames'] / dt:.1f} frames/s wall, {summary['frames'] / max(cpu, 1e-9):.1f} frames per CPU-second "
+        made = summary["frames"] - skipped_frames  # the rate is of the frames this command rendered
+        resumed = f" ({summary['sequences'] - skipped_sequences} sequences, {made} frames of them now)" if resume else ""
+        click.echo(f"wrote {summary['sequences']} sequences, {summary['frames']} frames to {out}{resumed} in {dt:.1f} s: "
+                   f"{made / dt:.1f} frames/s wall, {made / max(cpu, 1e-9):.1f} frames per CPU-second "
                    f"(per core) with {cfg.workers} worker(s)")
         val = ", ".join(map(str, summary["val_subjects"])) or "none (fhtp-train will train without validation)"
         click.echo(f"subjects: test {', '.join(map(str, summary['test_subjects']))}; validation {val}; train the rest"

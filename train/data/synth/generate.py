@@ -5,6 +5,11 @@ Determinism: every sequence draws from its own generator seeded by (seed, subjec
 action, sequence), every subject from (seed, subject), so the same seed writes the same
 bytes whatever the number of workers, and a different seed different ones. Nothing
 time-dependent is written into the tree.
+
+The tree is written into `<out>.partial` and renamed to `<out>` when it is whole. There each
+finished sequence leaves a record of its result (RESUME_DIR), so that a generation cut short
+(a session's end, Ctrl-C) continues from its finished sequences (generate(resume=True),
+fhtp-synth --resume) and writes the bytes an uninterrupted run writes.
 """
 from __future__ import annotations
 
@@ -12,7 +17,7 @@ import json
 import os
 import shutil
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -34,6 +39,8 @@ SUMMARY_JSON = "synth_summary.json"
 SUMMARY_MD = "synth_summary.md"
 HAND_TYPES_PLAIN = "hand_types"
 HAND_TYPES_CSV = "hand_types_csv"
+RESUME_DIR = ".fhtp-synth-resume"  # in <out>.partial: the settings and each finished sequence's result
+SETTINGS_JSON = "settings.json"
 VISIBLE_JOINTS_MIN = 4  # fewer joints in view and unoccluded: the hand type is Invisible
 SCENARIOS = {"juice_bottle": "kitchen", "milk_carton": "kitchen", "soda_can": "kitchen", "mug": "kitchen", "sponge": "kitchen",
              "ball": "social", "card": "social", "pen": "office", "spray_bottle": "house", "jar": "kitchen", "phone": "office"}
@@ -317,35 +324,106 @@ def split_of(cfg: SynthConfig, subject: int) -> str:
     return "train"
 
 
-def generate(cfg: SynthConfig, overwrite: bool = False, progress=None) -> dict:
-    """Write the whole tree at cfg.out; returns the summary dict. progress(done, total) is called per sequence."""
-    cfg.validate()
+def settings_of(cfg: SynthConfig) -> dict:
+    """The settings that decide the tree's bytes (all but the output folder and the worker count)."""
+    d = json.loads(json.dumps(asdict(cfg)))  # tuples become lists, as they come back from a file
+    del d["out"], d["workers"]
+    return d
+
+
+def unfinished_work(cfg: SynthConfig) -> tuple[int, int] | None:
+    """(sequences, frames) an unfinished generation of cfg.out has finished; None when there is none."""
+    marks = _work_folder(cfg) / RESUME_DIR
+    if not (marks / SETTINGS_JSON).is_file():
+        return None
+    done = [json.loads(p.read_text(encoding="utf-8")) for p in marks.glob("job-*.json")]
+    return len(done), sum(int(d["num_frames"]) for d in done)
+
+
+def _work_folder(cfg: SynthConfig) -> Path:
     out = Path(cfg.out)
+    return out.with_name(out.name + ".partial")
+
+
+def _job_mark(marks: Path, job: Job) -> Path:
+    return marks / f"job-{job.subject}-{job.action}-{job.index}.json"
+
+
+def _write_mark(marks: Path, work: Path, job: Job, result: SeqResult) -> None:
+    """A finished sequence's result, written after its files and renamed into place whole."""
+    d = asdict(result)
+    if "folder" in d["extra"]:  # H2O: relative, so that a resume from another folder finds it
+        d["extra"]["folder"] = os.path.relpath(d["extra"]["folder"], work)
+    tmp = _job_mark(marks, job).with_suffix(".tmp")
+    tmp.write_text(json.dumps(d), encoding="utf-8")
+    os.replace(tmp, _job_mark(marks, job))
+
+
+def _read_mark(path: Path, work: Path) -> SeqResult:
+    d = json.loads(path.read_text(encoding="utf-8"))
+    if "folder" in d["extra"]:
+        d["extra"]["folder"] = str(work / d["extra"]["folder"])
+    d["segment"] = tuple(d["segment"])
+    return SeqResult(**d)
+
+
+def _start_or_continue(cfg: SynthConfig, overwrite: bool, resume: bool) -> Path:
+    """The work folder, made for a new generation or checked against cfg for a resumed one."""
+    out, work = Path(cfg.out), _work_folder(cfg)
+    marks = work / RESUME_DIR
+    settings = settings_of(cfg)
+    if resume:
+        if not (marks / SETTINGS_JSON).is_file():
+            raise SynthError(f"{work}: no unfinished generation to continue (--resume); run without --resume to start one")
+        saved = json.loads((marks / SETTINGS_JSON).read_text(encoding="utf-8"))
+        for key, value in settings.items():
+            if saved.get(key) != value:
+                raise SynthError(f"--resume: the unfinished generation in {work} has {key}={saved.get(key)!r}, "
+                                 f"this command {value!r}; give its settings, or --overwrite to start over")
+        return work
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise SynthError(f"{out}: output folder exists and is not empty (pass --overwrite to replace it)")
-    work = out.with_name(out.name + ".partial")
     if work.exists():
+        if not overwrite and (marks / SETTINGS_JSON).is_file():
+            raise SynthError(f"{work}: holds an unfinished generation; --resume continues it, --overwrite starts over")
         shutil.rmtree(work)
-    work.mkdir(parents=True)
+    marks.mkdir(parents=True)
+    (marks / SETTINGS_JSON).write_text(json.dumps(settings, indent=2) + "\n", encoding="utf-8")
+    return work
+
+
+def generate(cfg: SynthConfig, overwrite: bool = False, progress=None, resume: bool = False) -> dict:
+    """Write the whole tree at cfg.out; returns the summary dict. progress(done, total) is called per
+    sequence. resume: continue the unfinished generation of cfg.out (the same settings) from its
+    finished sequences."""
+    cfg.validate()
+    out = Path(cfg.out)
+    work = _start_or_continue(cfg, overwrite, resume)
+    marks = work / RESUME_DIR
     taxonomy = load_taxonomy()
     specs = cfg.action_specs
     jobs = [Job(s, a, i) for s in range(1, cfg.all_subjects + 1) for a in range(len(specs)) for i in range(cfg.sequences_per_action)]
-    args = [(cfg, j, str(work)) for j in jobs]
-    results: list[SeqResult] = []
-    if cfg.workers > 1:
+    finished = {j: _read_mark(_job_mark(marks, j), work) for j in jobs if _job_mark(marks, j).is_file()}
+    todo = [j for j in jobs if j not in finished]
+    args = [(cfg, j, str(work)) for j in todo]
+
+    def done(job: Job, result: SeqResult) -> None:
+        _write_mark(marks, work, job, result)
+        finished[job] = result
+        if progress:
+            progress(len(finished), len(jobs))
+
+    if cfg.workers > 1 and len(todo) > 1:
         # Sequences are the unit of parallelism; each worker draws with one OpenCV thread.
         # Spawned, not forked: a fork of a process that already runs threads (OpenCV's pool,
         # onnxruntime, torch, a caller's server) can inherit a held lock and hang forever.
         with get_context("spawn").Pool(cfg.workers, initializer=cv2.setNumThreads, initargs=(1,)) as pool:
-            for k, r in enumerate(pool.imap(render_job, args, chunksize=1)):
-                results.append(r)
-                if progress:
-                    progress(k + 1, len(jobs))
+            for job, r in zip(todo, pool.imap(render_job, args, chunksize=1)):
+                done(job, r)
     else:
-        for k, a in enumerate(args):
-            results.append(render_job(a))
-            if progress:
-                progress(k + 1, len(jobs))
+        for job, a in zip(todo, args):
+            done(job, render_job(a))
+    results = [finished[j] for j in jobs]
     if cfg.format == "h2o":
         _finish_h2o(cfg, work, results)
     else:
@@ -354,6 +432,7 @@ def generate(cfg: SynthConfig, overwrite: bool = False, progress=None) -> dict:
     summary = _summary(cfg, results, taxonomy.names)
     (work / SUMMARY_JSON).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     (work / SUMMARY_MD).write_text(summary_markdown(summary), encoding="utf-8")
+    shutil.rmtree(marks)
     if out.exists():
         shutil.rmtree(out)
     os.replace(work, out)
@@ -384,7 +463,8 @@ def _finish_h2o(cfg: SynthConfig, work: Path, results: list[SeqResult]) -> None:
         counters[key] += 1
         tmp = Path(r.extra.pop("folder"))
         final = work / key / str(num)
-        os.replace(tmp, final)
+        if tmp.is_dir() or not final.is_dir():  # else renamed by a finish that was cut short
+            os.replace(tmp, final)
         r.rel = f"{key}/{num}"
         r.column = str(num)
         split = split_of(cfg, r.subject)

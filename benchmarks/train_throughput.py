@@ -52,10 +52,15 @@ class ThroughputRow:
     share_of_limit: float
 
 
-def matmul_limits_gflops(precisions: tuple[str, ...], size: int = 2048) -> dict[str, float]:
-    """{precision: GFLOP/s} of the fastest size x size torch.mm (peak.py's torch kernels), for
-    each of precisions ("fp32", "bf16"). No default: bf16 on a CPU without bf16 instructions
-    runs at about 1 GFLOP/s, so callers name only what they can time."""
+LIMIT_PLAN = TimingPlan(1, 6, 6, 0.0)  # the fastest of 6 calls after one
+
+
+def matmul_limits_gflops(precisions: tuple[str, ...], size: int = 2048,
+                         plan: TimingPlan = LIMIT_PLAN) -> dict[str, float]:
+    """{precision: GFLOP/s} of the fastest size x size torch.mm (peak.py's torch kernels) of the
+    plan's calls, for each of precisions ("fp32", "bf16"). No default: bf16 on a CPU without bf16
+    instructions runs at about 1 GFLOP/s, so callers name only what they can time. Draws from no
+    global random stream (numpy's generator of seed 0)."""
     import numpy as np
 
     from .peak import _torch_kernels
@@ -63,7 +68,7 @@ def matmul_limits_gflops(precisions: tuple[str, ...], size: int = 2048) -> dict[
     limits = {}
     for _, precision, _, ops, fn, _ in _torch_kernels(size, np.random.default_rng(0)):
         if precision in precisions:
-            limits[precision] = ops / (time_calls(fn, TimingPlan(1, 6, 6, 0.0)).min_ms / 1e3) / 1e9
+            limits[precision] = ops / (time_calls(fn, plan).min_ms / 1e3) / 1e9
     return limits
 
 

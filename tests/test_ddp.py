@@ -43,6 +43,7 @@ def test_two_gloo_processes_train_and_agree_on_the_weights(tmp_path_factory, tmp
     for line in lines:
         assert line["world_size"] == 2
         assert len(line["weights_sha256"]) == 2 and len(set(line["weights_sha256"])) == 1
+        assert len(line["fp32_matmul_gflops"]) == 2 and min(line["fp32_matmul_gflops"]) > 0  # each process's speed
     # The training clips shared by 2 ranks (padded to an even count), 2 clips per step.
     clips = int(re.search(r"\((\d+) clips per epoch\)", proc.stderr).group(1))
     assert lines[1]["steps"] == math.ceil(clips / 2) // 2

@@ -105,6 +105,7 @@ def test_fhtp_train_writes_a_run_with_the_datas_label_spaces(trained_run, tree):
     assert config["model"]["num_actions"] == 2 and config["model"]["num_hands"] == 1
     lines = [json.loads(line) for line in (trained_run / "metrics.jsonl").read_text().splitlines()]
     assert [line["epoch"] for line in lines] == [1, 2]
+    assert all(len(line["fp32_matmul_gflops"]) == 1 and line["fp32_matmul_gflops"][0] > 0 for line in lines)
     from fhtp.models.checkpoint import load_checkpoint
 
     ckpt = load_checkpoint(trained_run / "best.safetensors")

@@ -65,7 +65,7 @@ def test_resume_continues_bit_exactly(tmp_path):
     assert a.keys() == b.keys()
     for key in a:
         assert torch.equal(a[key], b[key]), key
-    drop = ("epoch_s", "elapsed_s")
+    drop = ("epoch_s", "elapsed_s", "fp32_matmul_gflops")  # times and the machine's speed
     la = [{k: v for k, v in line.items() if k not in drop} for line in read_metrics(straight)]
     lb = [{k: v for k, v in line.items() if k not in drop} for line in read_metrics(split)]
     assert la == lb

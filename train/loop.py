@@ -334,6 +334,7 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
         batches = (mix_in_frames(bar, frame_loader, mix) if mixed else
                    ((batch, 1 if stage == "frames" else None) for batch in bar))
         train_losses, steps = _train_epoch(ddp_model, train_step, batches, epoch, bar)
+        speed = D.gather_json(machine_speed_gflops(), ctx)
         if not per_step_schedule(train_cfg):
             scheduler.step()
         train_losses = D.all_reduce_mean(train_losses, ctx)
@@ -341,7 +342,7 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
         # lr: the epoch's first step; lr_end: where the schedule stands after its last step (a
         # per-step warm-up or cosine moves it within the epoch).
         line: dict = {"epoch": epoch + 1, "stage": stage, "lr": lr, "lr_end": optimizer.param_groups[0]["lr"],
-                      "steps": steps, "train": train_losses}
+                      "steps": steps, "train": train_losses, "fp32_matmul_gflops": speed}
         last_epoch = epoch + 1 == train_cfg.epochs
         eval_model = ema.module if ema is not None else model
         if val_loader is not None and ((epoch + 1) % train_cfg.val_every == 0 or last_epoch):
@@ -383,6 +384,19 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
         heatmap.detach()  # the model leaves fit without the training-only hook
     return FitResult(run_dir=run_dir, epochs=max(start_epoch, train_cfg.epochs), best=best, elapsed_s=elapsed,
                      history=history)
+
+
+def machine_speed_gflops() -> float:
+    """How fast this process's CPU runs now: the float32 GFLOP/s of the fastest of 3 calls of a
+    1024 x 1024 torch.mm at the training's thread count (about 0.3 s on one thread; within a few
+    per cent of the 2048 x 2048 limit of fhtp.benchmarks.train_throughput). Measured on every
+    process after each epoch's steps, while the other processes measure too, and kept in
+    metrics.jsonl, it says how much of a difference in epoch times is the machine's: one machine
+    kind has measured from 27 to 177 GFLOP/s. No random stream is drawn from."""
+    from fhtp.benchmarks.timing import TimingPlan
+    from fhtp.benchmarks.train_throughput import matmul_limits_gflops
+
+    return round(matmul_limits_gflops(("fp32",), size=1024, plan=TimingPlan(1, 3, 3, 0.0))["fp32"], 1)
 
 
 def training_loader(train_set: Dataset, stage: str, train_cfg: TrainConfig, ctx: D.DistContext = D.DistContext(),
@@ -560,6 +574,9 @@ def _epoch_text(line: dict, epochs: int, improved: bool) -> str:
     if f"{line.get('lr_end', line['lr']):.2g}" != lr:
         lr += f"->{line['lr_end']:.2g}"
     text = f"epoch {line['epoch']}/{epochs} ({line.get('stage', 'clips')})  {_loss_text(line['train'])}  lr {lr}  {line['epoch_s']:.0f} s"
+    speed = line.get("fp32_matmul_gflops")
+    if speed:
+        text += f" (fp32 matmul {'/'.join(f'{v:.0f}' for v in speed)} GFLOP/s)"
     val = line.get("val")
     if val:
         def pct(x):

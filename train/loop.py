@@ -391,8 +391,9 @@ def machine_speed_gflops() -> float:
     1024 x 1024 torch.mm at the training's thread count (about 0.3 s on one thread; within a few
     per cent of the 2048 x 2048 limit of fhtp.benchmarks.train_throughput). Measured on every
     process after each epoch's steps, while the other processes measure too, and kept in
-    metrics.jsonl, it says how much of a difference in epoch times is the machine's: one machine
-    kind has measured from 27 to 177 GFLOP/s. No random stream is drawn from."""
+    metrics.jsonl, it says how much of a difference in epoch times is the machine's: one idle
+    machine measured from 27 to 64 GFLOP/s on one thread within an evening. No random stream is
+    drawn from."""
     from fhtp.benchmarks.timing import TimingPlan
     from fhtp.benchmarks.train_throughput import matmul_limits_gflops
 

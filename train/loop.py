@@ -388,7 +388,7 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
 
 def machine_speed_gflops() -> float:
     """How fast this process's CPU runs now: the float32 GFLOP/s of the fastest of 3 calls of a
-    1024 x 1024 torch.mm at the training's thread count (about 0.3 s on one thread; within a few
+    1024 x 1024 torch.mm at the training's thread count (under a second on one thread; within a few
     per cent of the 2048 x 2048 limit of fhtp.benchmarks.train_throughput). Measured on every
     process after each epoch's steps, while the other processes measure too, and kept in
     metrics.jsonl, it says how much of a difference in epoch times is the machine's: one idle

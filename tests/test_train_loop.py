@@ -71,6 +71,33 @@ def test_resume_continues_bit_exactly(tmp_path):
     assert la == lb
 
 
+class Stopped(BaseException):
+    """A run stopped from outside (a kill), not an error the loop would handle."""
+
+
+def test_a_run_stopped_while_saving_an_epoch_resumes_from_the_epoch_before(tmp_path, monkeypatch):
+    import fhtp.train.loop as loop
+
+    straight, stopped = tmp_path / "straight", tmp_path / "stopped"
+    run(straight, epochs=3)
+    run(stopped, epochs=1)
+    write_state = loop.save_train_state
+
+    def stop_while_writing(path, state):  # killed after the weights, before the state is complete
+        raise Stopped
+
+    monkeypatch.setattr(loop, "save_train_state", stop_while_writing)
+    with pytest.raises(Stopped):
+        run(stopped, epochs=3, resume=True)
+    monkeypatch.setattr(loop, "save_train_state", write_state)
+    assert load_checkpoint(stopped / "last.safetensors").extra["epoch"] == 1
+    run(stopped, epochs=3, resume=True)
+    a, b = load_file(straight / "last.safetensors"), load_file(stopped / "last.safetensors")
+    assert all(torch.equal(a[key], b[key]) for key in a)
+    assert load_checkpoint(stopped / "best.safetensors").extra["epoch"] == read_metrics(stopped)[-1]["best_epoch"]
+    assert not list(stopped.glob("*.staged"))
+
+
 def test_starting_over_an_existing_run_is_refused(tmp_path):
     run(tmp_path, epochs=1)
     with pytest.raises(RunError, match="--resume"):

@@ -369,14 +369,19 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
                 f.write(json.dumps(line) + "\n")
             meta = {**(extra or {}), "epoch": epoch + 1, "val": line.get("val"), "train": train_losses,
                     "weights": "ema" if ema is not None else "raw"}
-            save_checkpoint(run_dir / LAST, model, labels, taxonomy, extra={**meta, "weights": "raw"})
-            save_train_state(run_dir / LAST_STATE, TrainState(
+            # Every file of the epoch is written in full before any is renamed into place: a run
+            # stopped while saving keeps a last pair of one epoch. The best checkpoint goes first and
+            # the training state last, so a state never names a best epoch that best.safetensors lacks.
+            staged = EpochFiles(run_dir)
+            if improved:
+                save_checkpoint(staged.path(BEST), eval_model, labels, taxonomy, extra=meta)
+            save_checkpoint(staged.path(LAST), model, labels, taxonomy, extra={**meta, "weights": "raw"})
+            save_train_state(staged.path(LAST_STATE), TrainState(
                 epoch=epoch + 1, optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(),
                 scaler=scaler.state_dict(), rng=rng_states, best=best, elapsed_s=elapsed,
                 ema=ema.state_dict() if ema is not None else {},
                 aux={f"aux.heatmap.{k}": v for k, v in heatmap.state_dict().items()} if heatmap is not None else {}))
-            if improved:
-                save_checkpoint(run_dir / BEST, eval_model, labels, taxonomy, extra=meta)
+            staged.rename_into_place()
         history.append(line)
         say(_epoch_text(line, train_cfg.epochs, improved))
         D.barrier(ctx)
@@ -500,6 +505,26 @@ def _warm_frame_caches(datasets: list, ctx: D.DistContext, say: Callable[[str], 
         if built:
             say(f"frame cache: decoded {built} sequences in {time.perf_counter() - t0:.0f} s ({cores} processes)")
     D.barrier(ctx)
+
+
+class EpochFiles:
+    """An epoch's checkpoint files, each written in full under a staging name and then renamed
+    into place together (in the order they were staged), so that the window in which a stopped
+    run leaves last.safetensors and last.state.safetensors of different epochs is a rename
+    long, not a whole write. Staging files a stopped run left are overwritten by the next epoch."""
+
+    SUFFIX = ".staged"
+
+    def __init__(self, run_dir: Path):
+        self.run_dir, self.names = run_dir, []
+
+    def path(self, name: str) -> Path:
+        self.names.append(name)
+        return self.run_dir / (name + self.SUFFIX)
+
+    def rename_into_place(self) -> None:
+        for name in self.names:
+            (self.run_dir / (name + self.SUFFIX)).replace(self.run_dir / name)
 
 
 def _read_resume(run_dir: Path) -> tuple[TrainState, dict[str, torch.Tensor]]:

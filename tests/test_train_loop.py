@@ -91,6 +91,7 @@ def test_a_run_stopped_while_saving_an_epoch_resumes_from_the_epoch_before(tmp_p
         run(stopped, epochs=3, resume=True)
     monkeypatch.setattr(loop, "save_train_state", write_state)
     assert load_checkpoint(stopped / "last.safetensors").extra["epoch"] == 1
+    (stopped / "best.safetensors.staged").write_bytes(b"left by a stopped run")  # also when epoch 2 is no best
     run(stopped, epochs=3, resume=True)
     a, b = load_file(straight / "last.safetensors"), load_file(stopped / "last.safetensors")
     assert all(torch.equal(a[key], b[key]) for key in a)

@@ -310,6 +310,7 @@ def fit(model: FHTP, train_set: Dataset, val_set: Dataset | None, train_cfg: Tra
             {"model": cfg.to_dict(), "train": train_cfg.to_dict(), "data": run_info or {},
              "world_size": ctx.world_size}, indent=2) + "\n", encoding="utf-8")
         _truncate_metrics(run_dir / METRICS_FILE, start_epoch)
+        EpochFiles.remove_left_over(run_dir)
 
     ddp_model = D.wrap_model(model, ctx)
     train_step = TrainStep(model, train_cfg.replace(amp=amp), device, optimizer=optimizer, scaler=scaler,
@@ -511,7 +512,7 @@ class EpochFiles:
     """An epoch's checkpoint files, each written in full under a staging name and then renamed
     into place together (in the order they were staged), so that the window in which a stopped
     run leaves last.safetensors and last.state.safetensors of different epochs is a rename
-    long, not a whole write. Staging files a stopped run left are overwritten by the next epoch."""
+    long, not a whole write. A resume deletes the staging files a stopped run left."""
 
     SUFFIX = ".staged"
 
@@ -525,6 +526,11 @@ class EpochFiles:
     def rename_into_place(self) -> None:
         for name in self.names:
             (self.run_dir / (name + self.SUFFIX)).replace(self.run_dir / name)
+
+    @classmethod
+    def remove_left_over(cls, run_dir: Path) -> None:
+        for path in run_dir.glob("*" + cls.SUFFIX):
+            path.unlink()
 
 
 def _read_resume(run_dir: Path) -> tuple[TrainState, dict[str, torch.Tensor]]:

@@ -397,9 +397,9 @@ def machine_speed_gflops() -> float:
     1024 x 1024 torch.mm at the training's thread count (under a second on one thread; within a few
     per cent of the 2048 x 2048 limit of fhtp.benchmarks.train_throughput). Measured on every
     process after each epoch's steps, while the other processes measure too, and kept in
-    metrics.jsonl, it says how much of a difference in epoch times is the machine's: one idle
-    machine measured from 27 to 64 GFLOP/s on one thread within an evening. No random stream is
-    drawn from."""
+    metrics.jsonl, it shows part of how much of a difference in epoch times is the machine's: the
+    records of one two-process run went from 37 to 102 GFLOP/s per process. It measures compute
+    alone, not how fast memory is. No random stream is drawn from."""
     from fhtp.benchmarks.timing import TimingPlan
     from fhtp.benchmarks.train_throughput import matmul_limits_gflops
 
@@ -512,7 +512,8 @@ class EpochFiles:
     """An epoch's checkpoint files, each written in full under a staging name and then renamed
     into place together (in the order they were staged), so that the window in which a stopped
     run leaves last.safetensors and last.state.safetensors of different epochs is a rename
-    long, not a whole write. A resume deletes the staging files a stopped run left."""
+    long, not a whole write. Every start of fit, a resume's too, deletes the staging files a
+    stopped run left."""
 
     SUFFIX = ".staged"
 
